@@ -21,6 +21,7 @@ _common: &common
   task_params:
     settle_time_s: 2.0
     trim_threshold_m: 0.18
+    trim_end_still_s: 0.3  # the held final pose ends the skill, not the hand withdrawing after release
 
 S1:
   <<: *common

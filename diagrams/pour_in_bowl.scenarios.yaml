@@ -22,6 +22,7 @@ _common: &common
     particle_mass: 0.003
     success_fraction: 0.8
     trim_threshold_m: 0.18
+    trim_end_still_s: 0.3  # demos hold the pour, then un-tilt and withdraw: the hold ends the skill
 
 S1:
   <<: *common
@@ -41,6 +42,7 @@ S2:
     particle_mass: 0.003
     success_fraction: 0.8
     trim_threshold_m: 0.18
+    trim_end_still_s: 0.3  # demos hold the pour, then un-tilt and withdraw: the hold ends the skill
   objects:
     - {name: container, model: cup_tall, x: 0.42, y: -0.22, yaw_deg: 0.0}
     - {name: bowl, model: bowl_wide, x: 0.60, y: 0.10, yaw_deg: 0.0}
@@ -55,6 +57,7 @@ OOD:
     particle_mass: 0.003
     success_fraction: 0.8
     trim_threshold_m: 0.18
+    trim_end_still_s: 0.3  # demos hold the pour, then un-tilt and withdraw: the hold ends the skill
   objects:
     - {name: container, model: cup_handle, x: 0.50, y: 0.24, yaw_deg: 90.0}
     - {name: bowl, model: bowl_deep, x: 0.58, y: -0.06, yaw_deg: 0.0}

@@ -88,6 +88,9 @@ class TaskParams:
     settle_time_s: float = 2.0
     # Trimming threshold for the object-object segment of demonstrations (m), used by the video stage.
     trim_threshold_m: float = 0.18
+    # ... and its end: the last still window of at least this long (s) ends the interaction, cutting a
+    # retreat after a held final pose (pouring: hold tilted, then un-tilt and withdraw). 0: the last frame.
+    trim_end_still_s: float = 0.0
 
 
 @dc.dataclass

@@ -43,7 +43,10 @@ def test_extraction_matches_ground_truth(demo, tmp_path):
     assert np.median(rot) < 6.0 and np.median(tr) < 0.005
     # X_BA is consistent with the fitted motion and the two object frames
     np.testing.assert_allclose(ex.X_BA_all, invert_transforms(ex.X_WB) @ ex.fit.X_W_smooth @ ex.X_WA0, atol=1e-9)
-    assert ex.frames[-1] == 79 and len(ex.X_BA) == len(ex.frames)
+    # the pour scenario ends the interaction at the held pour (trim_end_still_s): after the hold starts,
+    # before the un-tilting retreat is well under way
+    seg = dict(zip(gt["segment_names"].tolist(), gt["segment_starts"].tolist()))
+    assert seg["hold"] <= ex.frames[-1] <= seg["retreat"] + 4 and len(ex.X_BA) == len(ex.frames)
     # the clouds are the objects: sizes of a cup and a bowl, centred in their frames
     assert 0.04 < np.ptp(ex.P_A[:, 2]) < 0.12 and np.abs(ex.P_A.mean(0)).max() < 1e-6
     assert 0.08 < np.ptp(ex.P_B[:, 0]) < 0.22
@@ -127,7 +130,8 @@ def test_dataset_build(demo, tmp_path):
     assert [x["file"] for x in manifest["samples"]] == [manifest["meta"]["entries"][0]["file"]]
     (entry,) = manifest["meta"]["entries"]
     assert entry["task"] == "pour_in_bowl" and entry["variant"] == "S1" and entry["synthetic"]
-    assert entry["frames_kept"]["last"] == 79 and entry["frames_kept"]["count"] >= 1
+    seg = dict(zip(*(np.load(out / e["ground_truth"])[k].tolist() for k in ("segment_names", "segment_starts"))))
+    assert seg["hold"] <= entry["frames_kept"]["last"] <= seg["retreat"] + 4 and entry["frames_kept"]["count"] >= 1
     d = np.load(tmp_path / "ds" / entry["file"])
     assert d["X_BA"].shape == (entry["frames_kept"]["count"], 4, 4)
     failed = manifest["meta"]["failed"]

@@ -17,6 +17,7 @@ from h2a_drake.video.fitting import (
     ransac_inliers,
     smooth_trajectory,
     tool_in_target,
+    interaction_end,
     trim_to_interaction,
 )
 from h2a_drake.video.geometry import (
@@ -258,6 +259,27 @@ def test_trim_to_interaction_keeps_frames_from_first_within_threshold():
     assert trim_to_interaction(Xr, 0.1, p_A=np.array([0.2, 0, 0]))[1] > 0
     with pytest.raises(H2AError):
         trim_to_interaction(X, 0.0)
+
+
+def test_interaction_end_cuts_a_retreat_after_a_held_pose():
+    """Approach 0..39, tilt 40..69, hold 70..89, then un-tilt and withdraw 90..119 (a pour demo's shape)."""
+    H = 120
+    s = np.clip((np.arange(H) - 40) / 30.0, 0, 1) - np.clip((np.arange(H) - 90) / 30.0, 0, 1)
+    x = np.concatenate([np.linspace(0.4, 0.0, 40), np.zeros(50), np.linspace(0.0, 0.3, 30)])
+    X = make_transforms(so3_exp(np.outer(s * np.radians(110), [1, 0, 0])), np.stack([x, 0 * x, 0 * x], -1))
+    end = interaction_end(X, still_frames=9)
+    assert 89 <= end <= 91
+    kept, start = trim_to_interaction(X, 0.18, end=end)
+    assert start == int(np.argmax(x <= 0.18)) and len(kept) == end + 1 - start
+    np.testing.assert_allclose(kept[-1], X[end])
+    # a window longer than any still stretch, or one frame, keeps the last frame (Alg. 2 as written)
+    assert interaction_end(X, still_frames=60) == H - 1
+    assert interaction_end(X, still_frames=1) == H - 1
+    # a recording that ends still: the last frame
+    assert interaction_end(X[:85], still_frames=9) == 84
+    with pytest.raises(H2AError):
+        trim_to_interaction(X, 0.18, end=H)
+
 
 
 def test_tool_in_target_composes_frames():

@@ -12,7 +12,7 @@ prior:
   encoder: {kind: pointnet, feature_dim: 256, hidden: [32, 64, 128]}
   unet: {down_dims: [32, 64], kernel_size: 5, n_groups: 8, time_embed_dim: 64, blocks_per_level: 1}
   diffusion: {num_train_steps: 100, num_inference_steps: 20, schedule: squaredcos_cap_v2, sampler: ddpm, clip_x0: 4.0}
-augment: {rotation: yaw, target_rotation: yaw, yaw_range_deg: 180.0, translation_std: 0.0}
+augment: {rotation: yaw, target_rotation: shared, yaw_range_deg: 180.0, translation_std: 0.0}
 train:
   batch_size: 64
   steps: 3000

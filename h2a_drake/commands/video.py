@@ -97,6 +97,9 @@ def _register_extract(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--trim-threshold", type=float, default=None, metavar="M",
                    help="interaction trim distance in metres (default: the scenario's task_params.trim_threshold_m "
                    "for the recording's task/variant metadata, else 0.18)")
+    p.add_argument("--trim-end-still", type=float, default=None, metavar="S",
+                   help="end the interaction at the last still window of S seconds, cutting a retreat (default: "
+                        "the scenario's task_params.trim_end_still_s; 0: the last frame)")
     p.add_argument("--plot", type=Path, metavar="PNG", help="also write raw vs smoothed motion")
     p.add_argument("--replay", type=Path, metavar="HTML", help="also write a Meshcat replay (static HTML)")
     p.set_defaults(func=_run_extract)
@@ -108,8 +111,11 @@ def _run_extract(args: argparse.Namespace) -> int:
 
     if args.trim_threshold is not None and not args.trim_threshold > 0:
         raise H2AError("--trim-threshold must be > 0 (metres)")
+    if args.trim_end_still is not None and not args.trim_end_still >= 0:
+        raise H2AError("--trim-end-still must be >= 0 (seconds)")
     tool, target = parse_prompt(args.tool), parse_prompt(args.target)
-    ex = extract(args.recording, tool, target, ExtractParams(trim_threshold_m=args.trim_threshold))
+    ex = extract(args.recording, tool, target, ExtractParams(trim_threshold_m=args.trim_threshold,
+                                                      trim_end_still_s=args.trim_end_still))
     save_extraction(args.out, ex, source=str(args.recording))
     if args.plot is not None:
         from h2a_drake.video.replay import write_plot

@@ -6,7 +6,8 @@ static and segmented on the first frame) -> LK tracks inside the tool mask
 (:mod:`~h2a_drake.video.tracking`) lifted to 3D and to the world with each frame's X_WC -> ``fit_tracks``
 (RANSAC + Kabsch per frame, temporal smoothing) -> target frame B and tool frame A from their own points
 (``object_frame_from_points``: centroid, world axes) -> X_BA(h) = X_WB^-1 X_W(h) X_WA0 -> trimmed to the
-interaction (distance of the tool origin to its final position below the task's threshold).
+interaction (from the first frame whose tool origin is within the task's threshold of its final position;
+the final frame is the last one, or, with ``trim_end_still_s``, the end of the last held pose).
 
 Extraction reads the recording and the prompts only; never a ground-truth file.
 """
@@ -23,8 +24,8 @@ import numpy as np
 
 from h2a_drake.errors import H2AError
 from h2a_drake.io import save_npz_atomic
-from h2a_drake.video.fitting import FitParams, FitResult, fit_tracks, object_frame_from_points, tool_in_target, \
-    trim_to_interaction
+from h2a_drake.video.fitting import FitParams, FitResult, fit_tracks, interaction_end, object_frame_from_points, \
+    tool_in_target, trim_to_interaction
 from h2a_drake.video.geometry import apply_transforms, invert_transforms
 from h2a_drake.video.recording import Recording, open_recording
 from h2a_drake.video.segmentation import GrabCutSegmenter, Prompt, Segmenter, parse_prompt, segment_first_frame
@@ -39,6 +40,7 @@ class ExtractParams:
     # real trackers' cm-level noise (measured on the project's synthetic demos)
     fit: FitParams = field(default_factory=lambda: FitParams(threshold=0.005, adaptive_k=0.0))
     trim_threshold_m: float | None = None  # None: the scenario's task_params.trim_threshold_m, else 0.18
+    trim_end_still_s: float | None = None  # None: the scenario's task_params.trim_end_still_s, else 0
     cloud_points: int = 2048  # points kept in P_A and P_B
     cloud_frames: int = 6  # frames whose tool mask is fused into P_A (mapped back by the fitted motion)
     min_tracks: int = 3
@@ -75,10 +77,8 @@ class Extraction:
                     task=str(self.metadata.get("task", "")), variant=str(self.metadata.get("variant", "")))
 
 
-def trim_threshold_for(metadata: dict, override: float | None) -> float:
-    """The trim threshold: ``override``, else the recording's task/variant scenario value, else 0.18 m."""
-    if override is not None:
-        return float(override)
+def _scenario_task_params(metadata: dict):
+    """The recording's task/variant scenario ``task_params`` (from its metadata), or None."""
     task, variant = metadata.get("task"), metadata.get("variant")
     if task and variant:
         from h2a_drake.config import load_scenario
@@ -87,10 +87,26 @@ def trim_threshold_for(metadata: dict, override: float | None) -> float:
         path = DIAGRAMS_DIR / f"{task}.scenarios.yaml"
         if path.is_file():
             try:
-                return float(load_scenario(path, variant).task_params.trim_threshold_m)
+                return load_scenario(path, variant).task_params
             except H2AError:
                 pass
-    return DEFAULT_TRIM_M
+    return None
+
+
+def trim_threshold_for(metadata: dict, override: float | None) -> float:
+    """The trim threshold: ``override``, else the recording's task/variant scenario value, else 0.18 m."""
+    if override is not None:
+        return float(override)
+    tp = _scenario_task_params(metadata)
+    return DEFAULT_TRIM_M if tp is None else float(tp.trim_threshold_m)
+
+
+def trim_end_still_for(metadata: dict, override: float | None) -> float:
+    """The still window (s) that ends the interaction: ``override``, else the scenario's, else 0 (last frame)."""
+    if override is not None:
+        return float(override)
+    tp = _scenario_task_params(metadata)
+    return 0.0 if tp is None else float(tp.trim_end_still_s)
 
 
 def extract(recording: Recording | str | os.PathLike, tool: Prompt | str, target: Prompt | str,
@@ -175,9 +191,11 @@ def extract(recording: Recording | str | os.PathLike, tool: Prompt | str, target
     P_B = apply_transforms(invert_transforms(X_WB), target_W)
     X_BA_all = tool_in_target(fit.X_W_smooth, X_WA0, X_WB)
     thr = trim_threshold_for(rec.metadata, params.trim_threshold_m)
-    X_BA, start = trim_to_interaction(X_BA_all, thr)
+    still_s = trim_end_still_for(rec.metadata, params.trim_end_still_s)
+    end = interaction_end(X_BA_all, int(round(still_s * rec.fps))) if still_s > 0 else T - 1
+    X_BA, start = trim_to_interaction(X_BA_all, thr, end=end)
     timings["total_s"] = time.perf_counter() - t0
-    return Extraction(P_A=P_A, P_B=P_B, X_BA=X_BA, frames=np.arange(start, T), X_WA0=X_WA0, X_WB=X_WB,
+    return Extraction(P_A=P_A, P_B=P_B, X_BA=X_BA, frames=np.arange(start, end + 1), X_WA0=X_WA0, X_WB=X_WB,
                       X_BA_all=X_BA_all, fit=fit, points_W=pts_W, visible=vis, trim_threshold_m=thr,
                       metadata=dict(rec.metadata), timings=timings)
 

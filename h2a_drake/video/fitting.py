@@ -576,24 +576,51 @@ def tool_in_target(X_W_motion: np.ndarray, X_WA0: np.ndarray, X_WB: np.ndarray) 
     return invert_transforms(np.asarray(X_WB, float)) @ X_W_motion @ np.asarray(X_WA0, float)
 
 
-def trim_to_interaction(X_BA: np.ndarray, threshold_m: float, p_A: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """Keeps the interaction segment: frames from the first one whose tool point is within ``threshold_m``
-    of its position in the final frame.
+def interaction_end(X_BA: np.ndarray, still_frames: int, pos_tol_m: float = 0.01, rot_tol_deg: float = 4.0) -> int:
+    """The last frame of the last still window: ``still_frames`` consecutive frames over which the tool
+    stays within ``pos_tol_m`` (origin of A) and ``rot_tol_deg`` of the window's last frame.
 
-    The distance is |X_BA[h] p_A - X_BA[-1] p_A| (Euclidean, metres, in frame B), with ``p_A`` the tool
+    A demonstrator who holds the final pose and then withdraws the tool (un-tilting a cup after pouring)
+    ends the interaction at the end of the hold; what follows is a retreat, not part of the skill.
+    ``still_frames <= 1`` or no still window: the last frame (Alg. 2 as written)."""
+    X_BA = np.asarray(X_BA, dtype=float)
+    H = X_BA.shape[0]
+    w = int(still_frames)
+    if w <= 1 or H < w:
+        return H - 1
+    p, R = X_BA[:, :3, 3], X_BA[:, :3, :3]
+    win = np.lib.stride_tricks.sliding_window_view(np.arange(H), w)  # (H-w+1, w): window ending at win[:, -1]
+    last = win[:, -1]
+    dp = np.linalg.norm(p[win] - p[last][:, None], axis=-1).max(1)
+    cos = (np.einsum("kwij,kij->kw", R[win], R[last]) - 1.0) / 2.0
+    dang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max(1)
+    still = (dp <= pos_tol_m) & (dang <= rot_tol_deg)
+    return int(last[still][-1]) if still.any() else H - 1
+
+
+def trim_to_interaction(X_BA: np.ndarray, threshold_m: float, p_A: np.ndarray | None = None,
+                        end: int | None = None) -> tuple[np.ndarray, int]:
+    """Keeps the interaction segment: frames from the first one whose tool point is within ``threshold_m``
+    of its position in the final frame, up to and including the final frame.
+
+    The distance is |X_BA[h] p_A - X_BA[end] p_A| (Euclidean, metres, in frame B), with ``p_A`` the tool
     point in frame A (default the origin of A, i.e. the tool centroid for frames from
     :func:`object_frame_from_points`). Rotation is not part of the distance. The paper uses 0.15–0.2 m.
+    ``end`` is the final frame (default the last one; see :func:`interaction_end`).
 
     Returns:
-        (X_BA[start:], start). The last frame always qualifies, so at least one frame is kept.
+        (X_BA[start:end + 1], start). The final frame always qualifies, so at least one frame is kept.
     """
     X_BA = np.asarray(X_BA, dtype=float)
     if X_BA.ndim != 3 or X_BA.shape[1:] != (4, 4) or X_BA.shape[0] < 1:
         raise H2AError(f"X_BA must have shape (H, 4, 4) with H >= 1, got {X_BA.shape}")
     if not threshold_m > 0:
         raise H2AError(f"trim threshold must be positive, got {threshold_m}")
+    end = X_BA.shape[0] - 1 if end is None else int(end)
+    if not 0 <= end < X_BA.shape[0]:
+        raise H2AError(f"trim end frame {end} outside 0..{X_BA.shape[0] - 1}")
     p = np.zeros(3) if p_A is None else np.asarray(p_A, dtype=float)
-    pos = apply_transforms(X_BA, p[None])[:, 0]
-    d = np.linalg.norm(pos - pos[-1], axis=-1)
+    pos = apply_transforms(X_BA[: end + 1], p[None])[:, 0]
+    d = np.linalg.norm(pos - pos[end], axis=-1)
     start = int(np.argmax(d <= threshold_m))
-    return X_BA[start:], start
+    return X_BA[start: end + 1], start
