@@ -16,7 +16,10 @@ from h2a_drake.planning.trajopt import (
     dense_samples_polyline,
     plan_free_motion,
     time_polyline,
+    time_waypoints_smooth,
 )
+from h2a_drake.planning.collision_world import CollisionWorldParams
+from h2a_drake.planning.phases import PhaseRequest, WorldCache, plan_phases
 
 Q_A = Q_LOW_REACH * np.array([-1, 1, 1, 1, 1, 1, 1])  # joint 1 = -0.7: hand at y ≈ -0.42, low
 Q_B = Q_LOW_REACH.copy()  # joint 1 = +0.7: mirrored across the wall at y = 0
@@ -111,3 +114,37 @@ def test_plan_free_cli(tmp_path, wall):
                  "--json", str(out)]) == 2
     assert main(["plan-free", "--cloud", str(tmp_path / "wall.npy"), "--q-start=1,2,3", f"--q-goal={fmt(Q_B)}",
                  "--json", str(out)]) == 2
+
+
+def test_smooth_waypoint_timing_passes_every_waypoint_without_stopping():
+    world = build_collision_world(None)
+    Q = world.full_q(np.array([Q_A, Q_LOW_REACH * 0.5, Q_LOW_REACH * 0.8, Q_B]))
+    t, q = time_waypoints_smooth(world, Q, TrajOptParams(), 0.005)
+    assert np.allclose(q[0], Q[0], atol=1e-9) and np.allclose(q[-1], Q[-1], atol=1e-9)
+    assert np.max(np.abs(np.diff(q, axis=0))) <= 0.005 + 1e-9 and np.all(np.diff(t) > 0)
+    # passes near every waypoint (the cubic interpolates them) ...
+    for w in Q[1:-1]:
+        assert np.min(np.max(np.abs(q - w), axis=1)) < 0.01
+    # ... without stopping there: rest-to-rest timing of the same polyline takes longer
+    t_rest, _ = time_polyline(world, Q, TrajOptParams(), 0.005)
+    assert t[-1] < t_rest[-1]
+    v = np.diff(world.arm_q(q), axis=0) / np.diff(t)[:, None]
+    assert np.all(np.abs(v) <= 1.05 * world.plant.GetVelocityUpperLimits()[world.arm_q_indices])
+    # two waypoints: nothing to smooth
+    assert time_waypoints_smooth(world, Q[[0, -1]], TrajOptParams(), 0.005) is None
+
+
+def test_a_colliding_interaction_phase_falls_back(wall):
+    cloud, _ = wall
+    cache = WorldCache(cloud, {}, CollisionWorldParams())
+    # The straight joint path through the wall collides as an interaction path ...
+    through = PhaseRequest("carry", "interaction", np.array([Q_A, Q_B]))
+    r = plan_phases(cache, Q_A, [through])
+    assert not r.success and r.failed_phase == "carry" and r.failed_constraint == "collision"
+    # ... and its free-space fallback goes around it.
+    fb = PhaseRequest("carry", "interaction", np.array([Q_A, Q_B]),
+                      fallback=PhaseRequest("carry", "free", Q_B[None]))
+    r = plan_phases(cache, Q_A, [fb])
+    assert r.success, r.reason
+    assert [p.name for p in r.phases] == ["carry"] and r.phases[0].method != "waypoints"
+    assert np.allclose(r.phases[0].q[-1], Q_B, atol=1e-3)

@@ -4,12 +4,13 @@ A :class:`PhaseRequest` list is planned in order from the current configuration:
 
 - ``free``: one free-space motion to the phase's last waypoint (the earlier ones are path constraints);
 - ``interaction`` (the assembled Γ waypoints of an agent–object or object–object segment): a free-space
-  connection to its first waypoint, then the waypoint path itself, timed rest-to-rest per stretch under the
-  limits, in a world where the objects touched on purpose are no obstacles (``exclude``) and a grasped tool
+  connection to its first waypoint, then the waypoint path itself, timed under the limits as one smooth
+  path through the waypoints (or rest-to-rest per stretch, with ``smooth=False`` or when that fails), in a world where the objects touched on purpose are no obstacles (``exclude``) and a grasped tool
   rides on the hand (``attached_points_E``).
 
 Every phase's timed samples are checked densely against its world; the first that fails ends the plan with
-a :class:`PlanResult` naming the phase and the constraint.
+a :class:`PlanResult` naming the phase and the constraint, unless the phase has a ``fallback`` request,
+which is then planned in its place.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from h2a_drake.planning.trajopt import (
     path_min_distance,
     plan_free_motion,
     time_polyline,
+    time_waypoints_smooth,
 )
 
 
@@ -40,6 +42,12 @@ class PhaseRequest:
     hand_width: float = 0.08
     exclude: tuple[str, ...] = ()  # object names (keys of the object clouds) that are no obstacles here
     attached: str | None = None  # object name whose cloud rides on the hand (in the TCP frame at grasp time)
+    #: Planned instead when this (interaction) phase's path fails its checks, e.g. a Cartesian carry that
+    #: would collide falls back to a free-space motion to the same configuration.
+    fallback: "PhaseRequest | None" = None
+    #: Interaction waypoints timed as one smooth path (Toppra through a shape-preserving cubic) rather than
+    #: rest-to-rest per stretch; falls back to rest-to-rest when Toppra fails.
+    smooth: bool = True
 
     def __post_init__(self):
         if self.kind not in ("free", "interaction"):
@@ -120,6 +128,57 @@ def _tool_in_tcp(world: CollisionWorld, q_grasp: np.ndarray, points_W: np.ndarra
     return X_WE.inverse().multiply(points_W.T).T
 
 
+def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: dict, done: list,
+                params: TrajOptParams) -> "list[PhasePlan] | PlanResult":
+    """One phase from q_cur: its PhasePlans, or the failing PlanResult (``done`` is read, never changed)."""
+    out: list[PhasePlan] = []
+    attached_E = None
+    if ph.attached:
+        params = dc.replace(params, velocity_scale=params.velocity_scale * params.held_velocity_factor,
+                            acceleration_scale=params.acceleration_scale * params.held_acceleration_factor)
+        if ph.attached not in cache.objects:
+            raise H2AError(f"phase {ph.name!r}: no cloud for attached object {ph.attached!r}")
+        if ph.attached not in grasp:
+            grasp[ph.attached] = _tool_in_tcp(cache.get(), q_cur, cache.objects[ph.attached])
+        attached_E = grasp[ph.attached]
+    carried = (ph.attached,) if ph.attached else ()
+    excl = tuple(ph.exclude) + carried
+    # The free-space connection (or the whole free phase): every object an obstacle but the carried one.
+    world_free = cache.get(carried, attached_E, ph.attached)
+    target = ph.waypoints[-1] if ph.kind == "free" else ph.waypoints[0]
+    via = list(ph.waypoints[:-1]) if ph.kind == "free" else []
+    if np.max(np.abs(target - q_cur)) > 1e-6 or via:
+        r = plan_free_motion(world_free, q_cur, target, params, waypoints=via, phase=ph.name)
+        if not r.success:
+            return PlanResult(False, f"phase {ph.name}: {r.reason}", done + out, ph.name, r.failed_constraint)
+        width = ph.hand_width if ph.kind == "free" or not done else done[-1].hand_width
+        out.append(PhasePlan(f"{ph.name}.approach" if ph.kind == "interaction" else ph.name, r.t, r.q, width,
+                             r.method, r.min_distance_m))
+        q_cur = r.q[-1]
+    if ph.kind == "interaction" and len(ph.waypoints) > 1:
+        world = cache.get(excl, attached_E, ph.attached)
+        lo, hi = world.joint_limits()
+        if np.any(ph.waypoints < lo - 1e-9) or np.any(ph.waypoints > hi + 1e-9):
+            return PlanResult(False, f"phase {ph.name}: a waypoint violates the joint limits", done + out, ph.name,
+                              "joint_limits")
+        Q_way = world.full_q(ph.waypoints)
+        timed = time_waypoints_smooth(world, Q_way, params, params.dense_step) if ph.smooth else None
+        if timed is not None and not check_dense(world, timed[1]).all():
+            timed = None  # the smooth path left the checked straight stretches into a collision
+        t, Qf = timed if timed is not None else time_polyline(world, Q_way, params, params.dense_step)
+        free = np.ones(len(Qf), bool) if timed is not None else check_dense(world, Qf)
+        if not free.all():
+            i = int(np.argmin(free))
+            return PlanResult(False, f"phase {ph.name}: the interaction path collides at waypoint sample {i}: "
+                                     f"{world.collision_report(world.arm_q(Qf[i]))}", done + out, ph.name,
+                              "collision")
+        out.append(PhasePlan(ph.name, t, world.arm_q(Qf), ph.hand_width,
+                             "waypoints (smooth)" if timed is not None else "waypoints",
+                             path_min_distance(world, Qf, max_samples=50)))
+        q_cur = ph.waypoints[-1]
+    return out
+
+
 def plan_phases(cache: WorldCache, q_start: np.ndarray, phases: list[PhaseRequest],
                 params: TrajOptParams | None = None) -> PlanResult:
     """Plans the phases in order (module docstring)."""
@@ -128,40 +187,11 @@ def plan_phases(cache: WorldCache, q_start: np.ndarray, phases: list[PhaseReques
     done: list[PhasePlan] = []
     grasp: dict = {}  # attached object -> its cloud in E
     for ph in phases:
-        attached_E = None
-        if ph.attached:
-            if ph.attached not in cache.objects:
-                raise H2AError(f"phase {ph.name!r}: no cloud for attached object {ph.attached!r}")
-            if ph.attached not in grasp:
-                grasp[ph.attached] = _tool_in_tcp(cache.get(), q_cur, cache.objects[ph.attached])
-            attached_E = grasp[ph.attached]
-        carried = (ph.attached,) if ph.attached else ()
-        excl = tuple(ph.exclude) + carried
-        # The free-space connection (or the whole free phase): every object an obstacle but the carried one.
-        world_free = cache.get(carried, attached_E, ph.attached)
-        target = ph.waypoints[-1] if ph.kind == "free" else ph.waypoints[0]
-        via = list(ph.waypoints[:-1]) if ph.kind == "free" else []
-        if np.max(np.abs(target - q_cur)) > 1e-6 or via:
-            r = plan_free_motion(world_free, q_cur, target, params, waypoints=via, phase=ph.name)
-            if not r.success:
-                return PlanResult(False, f"phase {ph.name}: {r.reason}", done, ph.name, r.failed_constraint)
-            done.append(PhasePlan(f"{ph.name}.approach" if ph.kind == "interaction" else ph.name, r.t, r.q,
-                                  ph.hand_width if ph.kind == "free" else (done[-1].hand_width if done else ph.hand_width),
-                                  r.method, r.min_distance_m))
-            q_cur = r.q[-1]
-        if ph.kind == "interaction" and len(ph.waypoints) > 1:
-            world = cache.get(excl, attached_E, ph.attached)
-            lo, hi = world.joint_limits()
-            if np.any(ph.waypoints < lo - 1e-9) or np.any(ph.waypoints > hi + 1e-9):
-                return PlanResult(False, f"phase {ph.name}: a waypoint violates the joint limits", done, ph.name,
-                                  "joint_limits")
-            t, Qf = time_polyline(world, world.full_q(ph.waypoints), params, params.dense_step)
-            free = check_dense(world, Qf)
-            if not free.all():
-                i = int(np.argmin(free))
-                return PlanResult(False, f"phase {ph.name}: the interaction path collides at waypoint sample {i}: "
-                                         f"{world.collision_report(world.arm_q(Qf[i]))}", done, ph.name, "collision")
-            done.append(PhasePlan(ph.name, t, world.arm_q(Qf), ph.hand_width, "waypoints",
-                                  path_min_distance(world, Qf, max_samples=50)))
-            q_cur = ph.waypoints[-1]
+        attempt = _plan_phase(cache, q_cur, ph, grasp, done, params)
+        if isinstance(attempt, PlanResult) and ph.fallback is not None:
+            attempt = _plan_phase(cache, q_cur, ph.fallback, grasp, done, params)
+        if isinstance(attempt, PlanResult):
+            return attempt
+        done.extend(attempt)
+        q_cur = attempt[-1].q[-1] if attempt else q_cur
     return PlanResult(True, "ok", done)

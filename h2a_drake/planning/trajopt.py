@@ -38,7 +38,7 @@ from pydrake.multibody.inverse_kinematics import MinimumDistanceLowerBoundConstr
 from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
 from pydrake.planning import KinematicTrajectoryOptimization
 from pydrake.solvers import SnoptSolver, Solve, SolutionResult
-from pydrake.trajectories import BsplineTrajectory, PathParameterizedTrajectory
+from pydrake.trajectories import BsplineTrajectory, PathParameterizedTrajectory, PiecewisePolynomial
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.collision_world import CollisionWorld
@@ -65,6 +65,10 @@ class TrajOptParams:
     #: Fractions of the Panda's velocity and acceleration limits used.
     velocity_scale: float = 1.0
     acceleration_scale: float = 0.5
+    #: Further factors on both while the hand holds an object (phases with ``attached``): a pinched cup
+    #: slips under the accelerations an empty hand takes easily.
+    held_velocity_factor: float = 0.6
+    held_acceleration_factor: float = 0.4
     #: The optimiser shapes the path under these fractions of the timing limits, leaving Toppra room (it
     #: fails on a path already at the limits).
     path_limit_scale: float = 0.5
@@ -154,15 +158,14 @@ def dense_samples_trajectory(traj, step: float, n0: int = 200) -> tuple[np.ndarr
     t0, t1 = traj.start_time(), traj.end_time()
     ts = np.linspace(t0, t1, n0)
     for _ in range(6):
-        Q = np.array([traj.value(t).ravel() for t in ts])
+        Q = traj.vector_values(ts).T
         steps = np.max(np.abs(np.diff(Q, axis=0)), axis=1)
         if steps.max(initial=0.0) <= step:
             return ts, Q
         # Subdivide each interval as needed.
         k = np.maximum(1, np.ceil(steps / step * 1.1).astype(int))
         ts = np.concatenate([np.linspace(a, b, n, endpoint=False) for a, b, n in zip(ts[:-1], ts[1:], k)] + [ts[-1:]])
-    Q = np.array([traj.value(t).ravel() for t in ts])
-    return ts, Q
+    return ts, traj.vector_values(ts).T
 
 
 def check_dense(world: CollisionWorld, Q_full: np.ndarray) -> np.ndarray:
@@ -407,6 +410,24 @@ def time_path_toppra(world: CollisionWorld, path, params: TrajOptParams):
     if s_traj is None:
         return None
     return PathParameterizedTrajectory(path, s_traj)
+
+
+def time_waypoints_smooth(world: CollisionWorld, Q_full: np.ndarray, params: TrajOptParams, step: float
+                          ) -> tuple[np.ndarray, np.ndarray] | None:
+    """A smooth timing through the waypoints (K, nq): a shape-preserving cubic (no overshoot between
+    waypoints, zero velocity at both ends) timed by Toppra, without stopping at every waypoint. Dense
+    samples (t (N,), q (N,nq)), or None when there are fewer than 3 distinct waypoints or Toppra fails."""
+    Q = np.asarray(Q_full, float)
+    keep = np.concatenate([[True], np.max(np.abs(np.diff(Q, axis=0)), axis=1) > 1e-9])
+    Q = Q[keep]
+    if len(Q) < 3:
+        return None
+    breaks = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))])
+    path = PiecewisePolynomial.CubicShapePreserving(breaks / breaks[-1], Q.T, zero_end_point_derivatives=True)
+    traj = time_path_toppra(world, path, params)
+    if traj is None:
+        return None
+    return dense_samples_trajectory(traj, step)
 
 
 def time_polyline(world: CollisionWorld, Q_full: np.ndarray, params: TrajOptParams, step: float

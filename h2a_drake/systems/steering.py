@@ -15,8 +15,9 @@ from pydrake.perception import PointCloud
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from h2a_drake.planning.assembly import AGENT_OBJECT
-from h2a_drake.planning.kinematics import ik_dls
+from h2a_drake.planning.kinematics import ik_dls, pose_error, rotation_log
 from h2a_drake.planning.phases import PhaseRequest
+from h2a_drake.video.geometry import so3_exp
 from h2a_drake.steering.compose import ComposeParams, CompositionProblem, CompositionResult, compose
 
 
@@ -33,6 +34,13 @@ class SteeringSystemParams:
     #: table at the grasp and would read as a collision at the start of the lift).
     tool_bottom_margin: float = 0.05  # the table box reaches a cell or two above z = 0; tool cells tilt with the hand
     table_z: float = 0.0
+    #: The carry from the lift to an object–object segment's start moves the TCP along a straight line,
+    #: raised by up to ``carry_arc_m`` in the middle, with the hand's orientation interpolated (a joint-space
+    #: line can swing a held cup through large tilts and spill or drop it). One waypoint per
+    #: ``carry_step_m`` / ``carry_step_deg``; falls back to a free-space motion when it collides or IK fails.
+    carry_arc_m: float = 0.05
+    carry_step_m: float = 0.03
+    carry_step_deg: float = 6.0
 
 
 @dc.dataclass
@@ -175,11 +183,37 @@ class Steering(LeafSystem):
             out.append(q[0].copy())
         return np.array(out)
 
+    def _carry(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray | None:
+        """Waypoints (K,7) from q_from to q_to moving the TCP straight (raised by an arc) and turning it
+        uniformly, solved by damped least squares; None when IK misses a pose by more than 5 mm / 3 deg,
+        jumps by more than 0.5 rad between waypoints, or ends elsewhere than q_to."""
+        p = self._params
+        X0, X1 = self._kin.tcp_pose(np.stack([q_from, q_to]))
+        dR = X0[:3, :3].T @ X1[:3, :3]
+        w = rotation_log(dR[None])[0]
+        n = int(np.clip(max(np.linalg.norm(X1[:3, 3] - X0[:3, 3]) / p.carry_step_m,
+                            np.degrees(np.linalg.norm(w)) / p.carry_step_deg), 2, 40))
+        s = np.linspace(0.0, 1.0, n + 1)[1:]
+        X = np.repeat(X0[None], n, axis=0)
+        X[:, :3, :3] = X0[:3, :3] @ so3_exp(s[:, None] * w)
+        X[:, :3, 3] = X0[:3, 3] + s[:, None] * (X1[:3, 3] - X0[:3, 3])
+        X[:, 2, 3] += p.carry_arc_m * np.sin(np.pi * s)
+        # Seeded by the joint-space line between the ends (all at once): each solution stays near it, so
+        # the redundant arm does not drift to another branch on the way.
+        Q, _ = ik_dls(self._kin, X, q_from[None] + s[:, None] * (q_to - q_from)[None], iterations=60)
+        e, _ = pose_error(self._kin.tcp_pose(Q), X)
+        dr, dp = np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)
+        jumps = np.abs(np.diff(np.vstack([q_from[None], Q]), axis=0)).max()
+        if np.max(dp) > 0.005 or np.degrees(np.max(dr)) > 3.0 or np.max(np.abs(Q[-1] - q_to)) > 0.05 or jumps > 0.5:
+            return None
+        Q[-1] = q_to
+        return np.vstack([q_from[None], Q])
+
     def requests(self, result: CompositionResult, q_start: np.ndarray) -> list[PhaseRequest]:
         """The chosen composition as the trajectory optimiser's phases."""
         p = self._params
         out: list[PhaseRequest] = []
-        held = None
+        held, q_last = None, np.asarray(q_start, float)
         qs = [q[0] for q in result.assembly.q]  # (H,7) per segment
         for seg, q_seg in zip(result.segments, qs):
             if seg.kind == AGENT_OBJECT:
@@ -189,10 +223,13 @@ class Steering(LeafSystem):
                 lift = self._cartesian(q_seg[-1], None, np.array([0.0, 0.0, p.lift_height]))
                 out.append(PhaseRequest(f"lift_{seg.tool}", "interaction", np.vstack([q_seg[-1:], lift]),
                                         hand_width=p.close_width, exclude=(seg.tool,), attached=seg.tool))
-                held = seg.tool
+                held, q_last = seg.tool, lift[-1]
             else:
-                out.append(PhaseRequest(f"carry_{seg.tool}", "free", q_seg[:1], hand_width=p.close_width,
-                                        attached=held))
+                free = PhaseRequest(f"carry_{seg.tool}", "free", q_seg[:1], hand_width=p.close_width, attached=held)
+                carry = self._carry(q_last, q_seg[0]) if held is not None else None
+                out.append(free if carry is None else
+                           PhaseRequest(f"carry_{seg.tool}", "interaction", carry, hand_width=p.close_width,
+                                        attached=held, fallback=free))
                 out.append(PhaseRequest(f"{seg.name}", "interaction", q_seg, hand_width=p.close_width,
                                         exclude=(seg.tool, seg.target), attached=held))
                 if self._releases.get(seg.name, True):
@@ -201,4 +238,5 @@ class Steering(LeafSystem):
                     out.append(PhaseRequest(f"release_{seg.tool}", "interaction", np.vstack([q_seg[-1:], back]),
                                             hand_width=p.open_width, exclude=(seg.tool, seg.target)))
                     held = None
+                q_last = out[-1].waypoints[-1]
         return out

@@ -85,3 +85,23 @@ def test_steering_composes_and_requests_phases(method):
     assert names == ["reach_container", "grasp_container", "lift_container", "carry_container", "pour"]
     planning = dut.GetOutputPort("planning_object_clouds").Eval(ctx)
     assert planning["container"][:, 2].min() > params.tool_bottom_margin
+
+
+def test_carry_moves_the_tcp_straight_and_upright():
+    dut = Steering(SteeringSystemParams())
+    kin = dut._kin
+    q_from = np.array([0.5, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785 + 0.5])
+    q_to = np.array([-0.5, 0.3, 0.0, -1.9, 0.0, 2.2, 0.785 - 0.5])
+    Q = dut._carry(q_from, q_to)
+    assert Q is not None and np.allclose(Q[0], q_from) and np.allclose(Q[-1], q_to)
+    X = kin.tcp_pose(Q)
+    X0, X1 = X[0], X[-1]
+    # the approach axis keeps its tilt from vertical within the ends' (the held object stays upright) ...
+    tilt = np.degrees(np.arccos(np.clip(-X[:, 2, 2], -1, 1)))
+    assert tilt.max() <= max(tilt[0], tilt[-1]) + 3.0
+    # ... and the TCP rises by the arc in the middle of a straight line in xy
+    mid = X[len(X) // 2, :3, 3]
+    line = 0.5 * (X0[:3, 3] + X1[:3, 3])
+    assert np.linalg.norm(mid[:2] - line[:2]) < 0.03 and mid[2] > line[2] + 0.03
+    # an end on another IK branch is refused (the fallback is then a free-space motion)
+    assert dut._carry(q_from, q_to + np.array([0, 0, 2.5, 0, -2.5, 0, 0])) is None
