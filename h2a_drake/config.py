@@ -11,6 +11,7 @@ top (+z up, +x away from the robot).
 
 # No `from __future__ import annotations` here: pydrake.common.yaml reads the real type objects.
 import dataclasses as dc
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +95,74 @@ class TaskParams:
 
 
 @dc.dataclass
+class Sim:
+    """Station backend: the Drake simulation of :mod:`h2a_drake.station` (the default, ``backend: !Sim {}``)."""
+
+
+@dc.dataclass
+class HardwareCamera:
+    """One calibrated RGB-D camera of the real cell (a hardware station's ``camera{i}.*`` ports).
+
+    ``source`` is ``lcm`` (``lcmt_image_array`` messages on ``channel``, one colour and one depth image,
+    depth in metres as 32-bit floats: what the sim robot publishes) or ``realsense`` (a RealSense read
+    through pyrealsense2 in this process; ``serial`` picks one when several are connected). The calibration
+    is ``X_WC`` (the colour optical frame C in the world W: +z forward, +x right, +y down) and the pinhole
+    intrinsics of the colour image, to which the depth image is aligned.
+    """
+
+    name: str = "camera0"
+    source: str = "lcm"
+    channel: str = ""  # "" means DRAKE_RGBD_CAMERA_IMAGES_{name}
+    serial: str = ""
+    X_WC: Transform = dc.field(default_factory=Transform)
+    width: int = 640
+    height: int = 480
+    fx: float = 615.0
+    fy: float = 615.0
+    cx: float = 319.5
+    cy: float = 239.5
+
+
+@dc.dataclass
+class Hardware:
+    """Station backend: the real cell through LCM (``backend: !Hardware {...}``), see :mod:`h2a_drake.hardware`.
+
+    The arm speaks drake-franka-driver's ``lcmt_panda_command`` / ``lcmt_panda_status`` (position mode), the
+    hand that driver's Panda-hand ``lcmt_schunk_wsg_command`` / ``lcmt_schunk_wsg_status``, the cameras
+    ``lcmt_image_array`` (or pyrealsense2). Safety limits apply on the controller side before any command
+    is sent. The ``sim_*`` fields configure only the sim robot (``h2a sim-robot``) that stands in for it.
+    """
+
+    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
+    arm_command_channel: str = "PANDA_COMMAND"
+    arm_status_channel: str = "PANDA_STATUS"
+    hand_command_channel: str = "PANDA_HAND_COMMAND"
+    hand_status_channel: str = "PANDA_HAND_STATUS"
+    # Controller side: command period; waits for the first status / images at initialisation (s; a camera
+    # wait of 0 does not wait); the watchdog's status age and tracking-error bounds.
+    command_period_s: float = 0.002
+    status_wait_s: float = 5.0
+    camera_wait_s: float = 5.0
+    status_timeout_s: float = 0.05
+    max_tracking_error_rad: float = 0.1
+    # Limits enforced before a command is sent: joint position limits (the URDF's, less a margin), joint
+    # velocity limits (the URDF's, i.e. Franka's published ones, times a scale), the TCP inside a box in W.
+    joint_limit_margin_rad: float = 0.02
+    velocity_limit_scale: float = 1.0
+    workspace_min: list[float] = dc.field(default_factory=lambda: [0.15, -0.6, 0.01])
+    workspace_max: list[float] = dc.field(default_factory=lambda: [0.85, 0.6, 0.9])
+    # Hand: the grasp force (N) sent with a width >= 0, and with a squeeze (width < 0): per metre below 0,
+    # capped (the Franka hand's continuous force is 70 N).
+    hand_move_force_n: float = 40.0
+    hand_squeeze_force_n_per_m: float = 2000.0
+    hand_max_force_n: float = 70.0
+    cameras: list[HardwareCamera] = dc.field(default_factory=list)
+    # Sim robot only: its status and image publishing periods (drake-franka-driver publishes at 1 kHz).
+    sim_status_period_s: float = 0.002
+    sim_camera_period_s: float = 0.1
+
+
+@dc.dataclass
 class Scenario:
     """Everything that defines one task variant; one trial adds a seed."""
 
@@ -113,6 +182,8 @@ class Scenario:
     cameras: list[CameraSpec] = dc.field(default_factory=list)
     table_size: list[float] = dc.field(default_factory=lambda: [1.4, 1.4, 0.05])
     table_center_xy: list[float] = dc.field(default_factory=lambda: [0.45, 0.0])
+    # Which station MakeStation builds: the simulation (default) or the real cell through LCM.
+    backend: typing.Union[Sim, Hardware] = dc.field(default_factory=Sim)
 
     def object(self, name: str) -> ObjectPlacement:
         for placement in self.objects:
@@ -147,9 +218,18 @@ def scenario_names(filename: str | Path) -> list[str]:
     """The top-level scenario names of a file (keys not starting with an underscore or a dot)."""
     import yaml
 
+    class _TagTolerantLoader(yaml.SafeLoader):
+        """Reads pydrake's tags (``!Rpy``, ``!Hardware``, ...) as the plain nodes they tag."""
+
+    def _untagged(loader, _suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node)
+        return loader.construct_sequence(node) if isinstance(node, yaml.SequenceNode) else loader.construct_scalar(node)
+
+    _TagTolerantLoader.add_multi_constructor("!", _untagged)
     path = Path(filename)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_TagTolerantLoader)
     except yaml.YAMLError as e:
         raise H2AError(f"{path} is not valid YAML: {str(e).splitlines()[0]}") from e
     except FileNotFoundError:

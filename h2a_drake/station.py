@@ -61,13 +61,25 @@ class StationInfo:
 
 
 def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat | None = None,
-                time_step: float | None = None) -> Diagram:
-    """Builds the simulated station for ``scenario`` with the trial's randomisation drawn from ``seed``.
+                time_step: float | None = None, lcm=None) -> Diagram:
+    """Builds the station for ``scenario``: simulated, with the trial's randomisation drawn from ``seed``.
 
     Returns a Diagram named ``station`` whose ports are exactly :data:`h2a_drake.ports.STATION_PORTS` plus
     ``camera{i}.*`` per camera and the ``sim.`` ground-truth ports. ``station.info`` is a
     :class:`StationInfo`; the plant is ``station.GetSubsystemByName("plant")``.
+
+    When ``scenario.backend`` is ``!Hardware`` it builds the hardware station instead
+    (:func:`h2a_drake.hardware.station.MakeHardwareStation`: the same ports less the ``sim.`` ones, over
+    LCM, on ``lcm`` or the backend's ``lcm_url``); ``seed``, ``meshcat`` and ``time_step`` concern only the
+    simulation and are then unused.
     """
+    from h2a_drake.config import Hardware
+
+    if isinstance(scenario.backend, Hardware):
+        from h2a_drake.hardware.station import MakeHardwareStation
+
+        return MakeHardwareStation(scenario, lcm=lcm)
+
     from h2a_drake.assets.objects import object_sdf_url, prepare_objects
     from h2a_drake.robots.panda import add_panda, apply_srdf_collision_filters
 

@@ -12,10 +12,10 @@ SCENARIO_FILES = sorted(DIAGRAMS_DIR.glob("*.scenarios.yaml"))
 
 
 def all_scenarios():
-    """(file, name) for every scenario in diagrams/."""
+    """(file, name) for every simulation scenario in diagrams/ (hardware_*: tests/test_hardware.py)."""
     from h2a_drake.config import scenario_names
 
-    return [(f, n) for f in SCENARIO_FILES for n in scenario_names(f)]
+    return [(f, n) for f in SCENARIO_FILES if not f.name.startswith("hardware") for n in scenario_names(f)]
 
 
 @pytest.fixture(scope="session")
