@@ -33,7 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--priors", type=Path, default=None)
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run trials as Ray tasks (ADDRESS or auto)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run trials as Ray tasks: an existing cluster's ADDRESS, auto, or local (a Ray instance on "
+                        "127.0.0.1 for this run); needs pip install .[ray]")
     p.set_defaults(func=_run_eval)
 
 
@@ -94,13 +96,10 @@ def _eval_one(job) -> dict:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    import os
-
-    from tqdm import tqdm
-
     from h2a_drake.app import load_priors
     from h2a_drake.config import load_scenario
     from h2a_drake.evaluation import write_report
+    from h2a_drake.parallel import map_jobs
 
     files = [Path(f) for f in args.scenarios.split(",") if f]
     names = [n for n in args.names.split(",") if n]
@@ -117,35 +116,7 @@ def _run_eval(args: argparse.Namespace) -> int:
             for s in seeds:
                 for m in methods:
                     jobs.append((str(f), n, s, m, args.particles, str(args.priors) if args.priors else None))
-    results = []
-    bar = tqdm(total=len(jobs), unit="trial", desc="eval", file=sys.stderr)
-    if args.ray:
-        import ray
-
-        ray.init(address=None if args.ray == "local" else args.ray, include_dashboard=False,
-                 ignore_reinit_error=True)
-        remote = ray.remote(_eval_one)
-        pending = [remote.remote(j) for j in jobs]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            results.extend(ray.get(done))
-            bar.update(len(done))
-    else:
-        n_jobs = args.jobs or os.cpu_count() or 1
-        if n_jobs == 1:
-            for j in jobs:
-                results.append(_eval_one(j))
-                bar.update(1)
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp.get_context("spawn")) as pool:
-                futures = [pool.submit(_eval_one, j) for j in jobs]
-                for fut in as_completed(futures):
-                    results.append(fut.result())
-                    bar.update(1)
-    bar.close()
+    results = map_jobs(_eval_one, jobs, workers=args.jobs, ray=args.ray, desc="eval", unit="trial")
     paths = write_report(results, args.out)
     print(Path(paths["table"]).read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
