@@ -544,7 +544,7 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
         # camera: the interaction centre seen from the side; retry until both objects are well in view
         p_tool = motion.X_WA[:, :3, 3]
         centre = 0.5 * (p_tool.mean(0) + X_WB[:3, 3]) + [0.0, 0.0, 0.05]
-        for attempt in range(30):
+        for attempt in range(60):
             X_WC = _camera_candidates(rng, centre, p_tool[0, :2] - X_WB[:3, 3][:2], params)
             uv, z = _project(scene.K, X_WC, np.concatenate([p_tool, X_WB[None, :3, 3]]))
             margin = 40 * params.width / 640
@@ -594,12 +594,22 @@ def make_demos(task: str, variants: list[str], n: int, out_dir: str | os.PathLik
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    entries = []
+    entries, skipped = [], []
     with tqdm(total=len(variants) * n * params.n_frames, unit="frame", desc="make-demos (synthetic)",
               disable=not show_progress) as bar:
         for variant in variants:
             for k in range(n):
-                entries.append(make_demo(task, variant, seed + k, out_dir, params, scenario_file, phase, bar))
+                try:
+                    entries.append(make_demo(task, variant, seed + k, out_dir, params, scenario_file, phase, bar))
+                except H2AError as e:
+                    if "could not place a camera" not in str(e):
+                        raise
+                    # a layout where no sampled camera sees both objects: skip this seed, say so, go on
+                    skipped.append({"variant": variant, "seed": seed + k, "reason": str(e)})
+                    bar.write(f"make-demos: skipped {variant} seed {seed + k}: {e}")
+                    bar.update(params.n_frames)
+    if not entries:
+        raise H2AError(f"make-demos: no demo could be made ({len(skipped)} skipped; first: {skipped[0]['reason']})")
     manifest_path = out_dir / "manifest.json"
     try:
         manifest = json.loads(manifest_path.read_text())
@@ -607,8 +617,10 @@ def make_demos(task: str, variants: list[str], n: int, out_dir: str | os.PathLik
         manifest = {}
     old = {e["recording"]: e for e in manifest.get("demos", [])}
     old.update({e["recording"]: e for e in entries})
+    skipped_old = [x for x in manifest.get("skipped", []) if not any(
+        x["variant"] == y["variant"] and x["seed"] == y["seed"] for y in skipped)]
     manifest = {"synthetic": True, "description": "SYNTHETIC human demonstrations rendered by h2a make-demos; "
                 "*.gt.npz hold ground truth that extraction never reads", "demos": sorted(old.values(),
-                key=lambda e: e["recording"])}
+                key=lambda e: e["recording"]), "skipped": skipped_old + skipped}
     write_json_atomic(manifest_path, manifest)
     return entries
