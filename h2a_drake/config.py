@@ -260,3 +260,10 @@ def _validate(scenario: Scenario, path: Path, name: str) -> None:
             raise H2AError(f"{where}: object {o.name!r} has a non-finite placement")
     if len(scenario.robot.q0) != 7:
         raise H2AError(f"{where}: robot.q0 needs 7 joint values, got {len(scenario.robot.q0)}")
+
+
+def require_sim_backend(scenario: "Scenario", command: str, instead: str) -> None:
+    """One clear line when a command that simulates is given a ``!Hardware`` scenario."""
+    if isinstance(scenario.backend, Hardware):
+        raise H2AError(f"{command}: scenario {scenario.task}/{scenario.variant} has a !Hardware backend; "
+                       f"this command simulates (use {instead})")

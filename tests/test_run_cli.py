@@ -70,3 +70,15 @@ def test_eval_unknown_method_and_grasp_dataset_without_data(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no D_ro files" in err[0]
     assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("command", ["run", "scene", "eval"])
+def test_simulating_commands_refuse_a_hardware_scenario(command, capsys, tmp_path):
+    hw = str(DIAGRAMS_DIR / "hardware_franka.scenarios.yaml")
+    argv = {"run": ["run", hw, "--name", "pour_in_bowl_S1"], "scene": ["scene", hw, "--name", "pour_in_bowl_S1"],
+            "eval": ["eval", "--scenarios", hw, "--names", "pour_in_bowl_S1", "--seeds", "0", "--out",
+                     str(tmp_path / "e")]}[command]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "!Hardware backend" in err[0]
+    assert not (tmp_path / "e").exists()

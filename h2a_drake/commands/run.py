@@ -50,10 +50,11 @@ def _config(args, method: str):
 
 def _run_run(args: argparse.Namespace) -> int:
     from h2a_drake.app import load_priors, run_trial
-    from h2a_drake.config import load_scenario
+    from h2a_drake.config import load_scenario, require_sim_backend
     from h2a_drake.io import write_json_atomic, write_text_atomic
 
     scenario = load_scenario(args.file, args.name)
+    require_sim_backend(scenario, "h2a run", "h2a hardware-run")
     config = _config(args, args.method)
     phases, priors = load_priors(config, scenario)
     meshcat = None
@@ -97,7 +98,7 @@ def _eval_one(job) -> dict:
 
 def _run_eval(args: argparse.Namespace) -> int:
     from h2a_drake.app import load_priors
-    from h2a_drake.config import load_scenario
+    from h2a_drake.config import load_scenario, require_sim_backend
     from h2a_drake.evaluation import write_report
     from h2a_drake.parallel import map_jobs
 
@@ -112,6 +113,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     for f in files:
         for n in names:
             scenario = load_scenario(f, n)  # fails early on a bad file or name
+            require_sim_backend(scenario, "h2a eval", "h2a hardware-run per trial")
             load_priors(_config(args, methods[0]), scenario)  # and on a missing prior
             for s in seeds:
                 for m in methods:

@@ -43,11 +43,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _run_models_prepare(args: argparse.Namespace) -> int:
     from h2a_drake.assets.objects import object_names, prepare_objects
     from h2a_drake.robots.panda import prepare_panda
+    from h2a_drake.robots.tiago import prepare_tiago
 
     t0 = time.perf_counter()
     panda_dir = prepare_panda(force=args.force)
+    tiago_dir = prepare_tiago(force=args.force)
     objects_dir = prepare_objects(force=args.force)
-    print(f"models ready in {time.perf_counter() - t0:.1f} s: {panda_dir} ; "
+    print(f"models ready in {time.perf_counter() - t0:.1f} s: {panda_dir} ; {tiago_dir} ; "
           f"{len(object_names())} objects in {objects_dir}")
     return 0
 
@@ -59,10 +61,11 @@ def _run_scene(args: argparse.Namespace) -> int:
     from pydrake.systems.primitives import ConstantVectorSource
 
     from h2a_drake import ports
-    from h2a_drake.config import load_scenario
+    from h2a_drake.config import load_scenario, require_sim_backend
     from h2a_drake.station import MakeStation
 
     scenario = load_scenario(args.file, args.name)
+    require_sim_backend(scenario, "h2a scene", "h2a sim-robot with the simulated scenario")
     meshcat = start_meshcat()
     t0 = time.perf_counter()
     station = MakeStation(scenario, args.seed, meshcat=meshcat)
