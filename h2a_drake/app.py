@@ -105,7 +105,7 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     compose_params = ComposeParams(method=config.method, steering=SteeringParams(
         num_particles=config.num_particles, beta=config.beta, seed=config.seed))
     steering = builder.AddNamedSystem("steering", Steering(SteeringSystemParams(compose=compose_params),
-                                                           releases=task.releases()))
+                                                           releases=task.releases(), meshcat=meshcat))
     builder.Connect(sampler.GetOutputPort("prior_set"), steering.GetInputPort("prior_set"))
     builder.Connect(perception.GetOutputPort("scene_cloud"), steering.GetInputPort("scene_cloud"))
     builder.Connect(perception.GetOutputPort("object_clouds"), steering.GetInputPort("object_clouds"))
@@ -229,7 +229,12 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
 
         duration = plan_from_phases(plan, scenario.robot.hand_open_width).duration
         if meshcat is not None:
+            from h2a_drake.views import animate_particles, publish_plan
+
+            steering = systems["steering"]
+            publish_plan(meshcat, np.concatenate([steering._kin.tcp_pose(p.q)[:, :3, 3] for p in plan.phases]))
             meshcat.StartRecording()
+            animate_particles(meshcat, steering.particle_paths)
         simulator.AdvanceTo(duration + config.settle_time_s)
         if meshcat is not None:
             meshcat.StopRecording()

@@ -79,6 +79,8 @@ class CompositionProblem:
     #: Object clouds in W (for the grasp term); None: no grasp term.
     object_clouds: dict | None = None
     grasp: "GraspTermParams" = dc.field(default_factory=lambda: GraspTermParams())
+    #: Called with (assembly, S) after every scoring of the particles (e.g. to draw them as they denoise).
+    observer: object = None
 
     def __post_init__(self):
         if len(self.phases) != len(self.priors):
@@ -114,7 +116,9 @@ class CompositionProblem:
 
     def scorer(self, x0s) -> np.ndarray:
         """Steering's S (higher is better): minus the weighted cost of the assembled trajectory."""
-        _, scores = self.evaluate(x0s)
+        assembly, scores = self.evaluate(x0s)
+        if self.observer is not None:
+            self.observer(assembly, -scores.total)
         return -scores.total
 
 

@@ -84,8 +84,11 @@ class Steering(LeafSystem):
         - steering
     """
 
-    def __init__(self, params: SteeringSystemParams, releases: dict[str, bool] | None = None):
+    def __init__(self, params: SteeringSystemParams, releases: dict[str, bool] | None = None, *, meshcat=None):
         super().__init__()
+        self._meshcat = meshcat
+        #: Meshcat paths of the drawn particle steps (see :mod:`h2a_drake.views`), in step order.
+        self.particle_paths: list[str] = []
         from h2a_drake.planning.collision_world import build_collision_world
         from h2a_drake.planning.distance_field import RobotSpheres, batch_kinematics
 
@@ -128,7 +131,18 @@ class Steering(LeafSystem):
         problem = CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
                                      q, self._kin, self._spheres, SceneClearance(scene, objects),
                                      object_clouds=objects)
+        history = None
+        if self._meshcat is not None:
+            from h2a_drake.views import ParticleHistory
+
+            history = ParticleHistory()
+            problem.observer = history.record
         result = compose(problem, self._params.compose)
+        if history is not None:
+            from h2a_drake.views import publish_clouds, publish_particles
+
+            publish_clouds(self._meshcat, scene, objects)
+            self.particle_paths = publish_particles(self._meshcat, history)
         requests = self.requests(result, q)
         planning, planning_scene = self.planning_clouds(prior_set, scene, objects)
         summary = {

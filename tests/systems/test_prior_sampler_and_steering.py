@@ -105,3 +105,25 @@ def test_carry_moves_the_tcp_straight_and_upright():
     assert np.linalg.norm(mid[:2] - line[:2]) < 0.03 and mid[2] > line[2] + 0.03
     # an end on another IK branch is refused (the fallback is then a free-space motion)
     assert dut._carry(q_from, q_to + np.array([0, 0, 2.5, 0, -2.5, 0, 0])) is None
+
+
+def test_steering_draws_its_particles_in_meshcat():
+    from pydrake.geometry import Meshcat
+
+    table, clouds, poses = _scene()
+    sampler, sctx = _bound(clouds, poses)
+    meshcat = Meshcat()
+    params = SteeringSystemParams(compose=ComposeParams(steering=SteeringParams(num_particles=4, seed=1)))
+    dut = Steering(params, releases={"pour": False}, meshcat=meshcat)
+    ctx = dut.CreateDefaultContext()
+    dut.GetInputPort("prior_set").FixValue(ctx, sampler.GetOutputPort("prior_set").Eval(sctx))
+    pc = PointCloud(len(table))
+    pc.mutable_xyzs()[:] = table.T.astype(np.float32)
+    dut.GetInputPort("scene_cloud").FixValue(ctx, pc)
+    dut.GetInputPort("object_clouds").FixValue(ctx, clouds)
+    dut.GetInputPort("arm.state_estimated").FixValue(ctx, np.concatenate([[0, -0.785, 0, -2.356, 0, 1.571, 0.785],
+                                                                          np.zeros(7)]))
+    dut.ExecuteForcedEvents(ctx)
+    # one drawn step per scoring: T = 20 reverse steps plus the final x_0
+    assert len(dut.particle_paths) == 21 and all(meshcat.HasPath(p) for p in dut.particle_paths)
+    assert meshcat.HasPath("/h2a/clouds/scene")
