@@ -1,11 +1,14 @@
-"""Batched (numpy) kinematics of the Panda arm, read off a planning MultibodyPlant.
+"""Batched (numpy) kinematics of a serial chain of revolute and prismatic joints, read off a planning plant.
 
 For scoring many particles at once, Drake's one-configuration-at-a-time calls are too slow from Python;
-the arm is a chain of 7 revolute joints, so forward kinematics, the TCP Jacobian and damped-least-squares
-IK vectorise over any batch of configurations. Every fixed transform comes from the plant (joint frames,
-the TCP offset, the held finger opening), so these functions agree with Drake's (tested to 1e-9).
+a robot that is a serial chain (the Panda's 7 revolute joints; TIAGo's base x, y, yaw, torso lift and 7 arm
+joints) has forward kinematics, the TCP Jacobian and damped-least-squares IK that vectorise over any batch of
+configurations. Every fixed transform comes from the plant (joint frames, the welds between consecutive
+joints, the TCP offset, the held finger opening), so these functions agree with Drake's (tested to 1e-9).
 
-Shapes: ``q`` (N,7); poses are homogeneous (N,4,4) arrays; ``X_WL`` (N,8,4,4) are links 0..7.
+Shapes, for a chain of n joints: ``q`` (N,n); poses are homogeneous (N,4,4) arrays; ``X_WL`` (N,n+1,4,4) are
+the chain's links 0..n (link 0 the parent body of the first joint, welded to the world; link i the child body
+of joint i). The Panda: n = 7, ``X_WL`` (N,8,4,4).
 """
 
 from __future__ import annotations
@@ -52,70 +55,173 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rot_axis(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(N,) angles -> (N,4,4) rotations about a unit axis (Rodrigues)."""
+    c, s = np.cos(q), np.sin(q)
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    out = np.zeros(q.shape + (4, 4))
+    out[..., :3, :3] = np.eye(3) + s[..., None, None] * K + (1.0 - c)[..., None, None] * (K @ K)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _translate(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(N,) displacements -> (N,4,4) translations along a unit axis."""
+    out = np.zeros(q.shape + (4, 4))
+    out[..., 0, 0] = out[..., 1, 1] = out[..., 2, 2] = out[..., 3, 3] = 1.0
+    out[..., :3, 3] = q[..., None] * axis
+    return out
+
+
 @dc.dataclass
 class BatchedKinematics:
-    """The Panda's chain: world <- link0 <- joint1..7 -> link7 -> TCP E (fingers held)."""
+    """A serial chain: world <- link0 <- joint1..n -> link n -> TCP E (fingers and other joints held).
+
+    Joint i moves link i relative to link i-1: ``X_{L(i-1) L(i)} = X_PJ[i] · M_i(q_i) · X_JC[i]`` with M_i a
+    rotation about (revolute) or a translation along (prismatic) the unit ``axes[i]`` of the joint's frame.
+    For a chain of revolute joints about z whose child frames are the child bodies (the Panda), ``axes``,
+    ``prismatic`` and ``X_JC`` are None and the original fast path is used.
+    """
 
     X_WL0: np.ndarray  # (4,4)
-    X_PJ: np.ndarray  # (7,4,4) joint i's frame in its parent link
-    X_L7E: np.ndarray  # (4,4)
-    lower: np.ndarray  # (7,)
-    upper: np.ndarray  # (7,)
-    #: Fixed pose of each geometry-carrying body b in its last arm link: link index and X_Lb (4,4).
+    X_PJ: np.ndarray  # (n,4,4) joint i's frame on its parent, in link i-1 (through any welds between them)
+    X_L7E: np.ndarray  # (4,4) E in the last link (the Panda's link 7; the name is kept for its callers)
+    lower: np.ndarray  # (n,)
+    upper: np.ndarray  # (n,)
+    #: Fixed pose of each geometry-carrying body b in the chain link it rides on: link index and X_Lb (4,4).
     body_link: dict
     body_X_L: dict
+    axes: np.ndarray | None = None  # (n,3) unit joint axes in the joint frames; None: all z
+    prismatic: np.ndarray | None = None  # (n,) bool; None: all revolute
+    X_JC: np.ndarray | None = None  # (n,4,4) child link in the joint's child frame; None: identity
+    joint_names: tuple = ()
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.X_PJ)
 
     @classmethod
     def from_plant(cls, plant, arm_instance, arm_joint_names, ee_frame, q_template: np.ndarray,
                    extra_bodies=()) -> "BatchedKinematics":
+        """The chain of the named joints of ``arm_instance`` (one ModelInstanceIndex, a sequence of one per
+        joint, or None to look the names up across the plant); see :meth:`from_joints`."""
+        if arm_instance is None:
+            joints = [plant.GetJointByName(n) for n in arm_joint_names]
+        elif isinstance(arm_instance, (list, tuple)):
+            joints = [plant.GetJointByName(n, m) for n, m in zip(arm_joint_names, arm_instance, strict=True)]
+        else:
+            joints = [plant.GetJointByName(n, arm_instance) for n in arm_joint_names]
+        return cls.from_joints(plant, joints, ee_frame, q_template, extra_bodies)
+
+    @classmethod
+    def from_joints(cls, plant, joints, ee_frame, q_template: np.ndarray, extra_bodies=()) -> "BatchedKinematics":
+        """Reads the chain of ``joints`` (in order, base to tip) off a finalized plant at ``q_template``.
+
+        Each joint must be single-DoF revolute or prismatic; the parent body of joint 1 must be welded to
+        the world, and the parent body of joint i+1 welded to (or equal to) the child body of joint i.
+        Positions not in the chain (fingers, other joints) are held at ``q_template``. Each of
+        ``extra_bodies`` rides on its nearest chain ancestor (the chain links are included automatically).
+
+        Raises:
+            ValueError: the joints do not form such a chain.
+        """
         ctx = plant.CreateDefaultContext()
         plant.SetPositions(ctx, q_template)
-        joints = [plant.GetJointByName(n, arm_instance) for n in arm_joint_names]
+        joints = list(joints)
         for j in joints:
-            if j.type_name() != "revolute" or not np.allclose(j.revolute_axis(), [0, 0, 1]) or \
-                    not j.frame_on_child().GetFixedPoseInBodyFrame().IsExactlyIdentity():
-                raise ValueError(f"{j.name()}: expected a revolute joint about z with the child frame at the body")
-        X_PJ = np.array([_h(j.frame_on_parent().GetFixedPoseInBodyFrame()) for j in joints])
+            if j.type_name() not in ("revolute", "prismatic"):
+                raise ValueError(f"{j.name()}: expected a revolute or prismatic joint, got {j.type_name()}")
         link0 = joints[0].parent_body()
         links = [link0] + [j.child_body() for j in joints]
+        world = plant.world_body().index()
+        if link0.index() != world and world not in {b.index() for b in plant.GetBodiesWeldedTo(link0)}:
+            raise ValueError(f"{joints[0].name()}: its parent body {link0.name()} is not welded to the world")
+        X_PJ, axes, prismatic, X_JC = [], [], [], []
+        for i, j in enumerate(joints):
+            prev, parent = links[i], j.parent_body()
+            if parent.index() == prev.index():
+                X_PJ.append(_h(j.frame_on_parent().GetFixedPoseInBodyFrame()))
+            elif parent.index() in {b.index() for b in plant.GetBodiesWeldedTo(prev)}:
+                X_PJ.append(_h(plant.CalcRelativeTransform(ctx, prev.body_frame(), j.frame_on_parent())))
+            else:
+                raise ValueError(f"{j.name()}: its parent body {parent.name()} is not welded to {prev.name()}")
+            axis = np.asarray(j.revolute_axis() if j.type_name() == "revolute" else j.translation_axis(), float)
+            axes.append(axis / np.linalg.norm(axis))
+            prismatic.append(j.type_name() == "prismatic")
+            X_JC.append(np.linalg.inv(_h(j.frame_on_child().GetFixedPoseInBodyFrame())))
+        axes, prismatic, X_JC = np.array(axes), np.array(prismatic), np.array(X_JC)
+        n = len(joints)
         X_WL0 = _h(plant.EvalBodyPoseInWorld(ctx, link0))
         X_L7E = _h(plant.CalcRelativeTransform(ctx, links[-1].body_frame(), ee_frame))
         body_link, body_X_L = {}, {}
         for i, L in enumerate(links):
             body_link[L.name()] = i
             body_X_L[L.name()] = np.eye(4)
+        chain_index = {L.index(): i for i, L in enumerate(links)}
+        inboard = {}
+        for k in plant.GetJointIndices():
+            joint = plant.get_joint(k)
+            inboard[joint.child_body().index()] = joint.parent_body().index()
         for b in extra_bodies:
-            body_link[b.name()] = 7
-            body_X_L[b.name()] = _h(plant.CalcRelativeTransform(ctx, links[-1].body_frame(), b.body_frame()))
+            k = b.index()
+            while k not in chain_index:
+                if k not in inboard:
+                    raise ValueError(f"body {b.name()} is not outboard of the chain's first link")
+                k = inboard[k]
+            i = chain_index[k]
+            body_link[b.name()] = i
+            body_X_L[b.name()] = _h(plant.CalcRelativeTransform(ctx, links[i].body_frame(), b.body_frame()))
         lower = np.array([j.position_lower_limits()[0] for j in joints])
         upper = np.array([j.position_upper_limits()[0] for j in joints])
-        return cls(X_WL0, X_PJ, X_L7E, lower, upper, body_link, body_X_L)
+        names = tuple(j.name() for j in joints)
+        if not prismatic.any() and np.all(axes == [0.0, 0.0, 1.0]) and np.all(X_JC == np.eye(4)):
+            return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, joint_names=names)
+        return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, axes, prismatic, X_JC, names)
+
+    def _motion(self, i: int, qi: np.ndarray) -> np.ndarray:
+        if self.axes is None:
+            return _rot_z(qi)
+        if self.prismatic[i]:
+            M = _translate(qi, self.axes[i])
+        elif np.array_equal(self.axes[i], [0.0, 0.0, 1.0]):
+            M = _rot_z(qi)
+        else:
+            M = _rot_axis(qi, self.axes[i])
+        return M if np.array_equal(self.X_JC[i], np.eye(4)) else M @ self.X_JC[i]
 
     def link_poses(self, q: np.ndarray) -> np.ndarray:
-        """(N,7) -> (N,8,4,4) world poses of links 0..7."""
+        """(N,n) -> (N,n+1,4,4) world poses of links 0..n."""
         q = np.atleast_2d(np.asarray(q, float))
         n = len(q)
-        out = np.empty((n, 8, 4, 4))
+        m = self.num_joints
+        out = np.empty((n, m + 1, 4, 4))
         X = np.broadcast_to(self.X_WL0, (n, 4, 4))
         out[:, 0] = X
-        for i in range(7):
-            X = X @ self.X_PJ[i] @ _rot_z(q[:, i])
+        for i in range(m):
+            X = X @ self.X_PJ[i] @ self._motion(i, q[:, i])
             out[:, i + 1] = X
         return out
 
     def tcp_pose(self, q: np.ndarray, X_WL: np.ndarray | None = None) -> np.ndarray:
-        """(N,7) -> (N,4,4) X_WE."""
+        """(N,n) -> (N,4,4) X_WE."""
         X_WL = self.link_poses(q) if X_WL is None else X_WL
-        return X_WL[:, 7] @ self.X_L7E
+        return X_WL[:, -1] @ self.X_L7E
 
     def tcp_jacobian(self, q: np.ndarray, X_WL: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(X_WE (N,4,4), J (N,6,7)): rows 0-2 angular, 3-5 translational velocity of E's origin, in W."""
+        """(X_WE (N,4,4), J (N,6,n)): rows 0-2 angular, 3-5 translational velocity of E's origin, in W."""
         X_WL = self.link_poses(q) if X_WL is None else X_WL
-        X_WE = X_WL[:, 7] @ self.X_L7E
-        z = X_WL[:, 1:, :3, 2]  # joint i axis = z of link i (child frame at the joint)
-        p = X_WL[:, 1:, :3, 3]
+        X_WE = X_WL[:, -1] @ self.X_L7E
         pe = X_WE[:, None, :3, 3]
-        J = np.concatenate([z, np.cross(z, pe - p)], axis=-1)  # (N,7,6)
+        if self.axes is None:
+            z = X_WL[:, 1:, :3, 2]  # joint i axis = z of link i (child frame at the joint)
+            p = X_WL[:, 1:, :3, 3]
+            J = np.concatenate([z, np.cross(z, pe - p)], axis=-1)  # (N,n,6)
+            return X_WE, np.swapaxes(J, 1, 2)
+        X_WJ = X_WL[:, 1:] @ np.linalg.inv(self.X_JC)[None]  # joint child frames (N,n,4,4)
+        a = np.einsum("nkij,kj->nki", X_WJ[..., :3, :3], self.axes)  # axes in W (N,n,3)
+        p = X_WJ[..., :3, 3]
+        rev = ~self.prismatic[None, :, None]
+        J = np.concatenate([np.where(rev, a, 0.0), np.where(rev, np.cross(a, pe - p), a)], axis=-1)
         return X_WE, np.swapaxes(J, 1, 2)
 
     def body_poses(self, q: np.ndarray, names, X_WL: np.ndarray | None = None) -> np.ndarray:
@@ -136,13 +242,16 @@ def pose_error(X_WE: np.ndarray, X_target: np.ndarray) -> tuple[np.ndarray, np.n
 
 def ik_dls(kin: BatchedKinematics, X_target: np.ndarray, q0: np.ndarray, *, iterations: int = 60,
            damping: float = 0.05, max_step: float = 0.3, tol: float = 1e-4,
-           limit_margin: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+           limit_margin: float = 1e-3, joint_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Damped-least-squares IK for a batch of TCP targets, within joint limits.
 
     Args:
-        X_target: (N,4,4) desired X_WE; q0: (N,7) seeds.
+        X_target: (N,4,4) desired X_WE; q0: (N,n) seeds.
+        joint_weights: optional (n,) positive weights of a weighted least-norm step (a joint of weight w
+            moves like one of weight 1 whose Jacobian column is scaled by 1/sqrt(w)): > 1 makes a joint move
+            less, e.g. a mobile base that should only move when the arm cannot reach. None: unweighted.
     Returns:
-        (q (N,7), residual (N,)) with residual = position error (m) + 0.1 m · rotation error (rad).
+        (q (N,n), residual (N,)) with residual = position error (m) + 0.1 m · rotation error (rad).
     """
     q = np.clip(np.array(q0, float, copy=True), kin.lower + limit_margin, kin.upper - limit_margin)
     lam2 = damping ** 2
@@ -150,6 +259,12 @@ def ik_dls(kin: BatchedKinematics, X_target: np.ndarray, q0: np.ndarray, *, iter
     # Rotation error weighted like the residual (0.1 m per rad), so both parts matter comparably.
     W = np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0])
     res = None
+    inv_w = None
+    if joint_weights is not None:
+        w = np.broadcast_to(np.asarray(joint_weights, float), q.shape[1:])
+        if not np.all(np.isfinite(w) & (w > 0)):
+            raise ValueError("ik_dls: joint_weights must be finite and > 0")
+        inv_w = 1.0 / w
     for _ in range(iterations):
         X_WE, J = kin.tcp_jacobian(q)
         e, res = pose_error(X_WE, X_target)
@@ -158,8 +273,12 @@ def ik_dls(kin: BatchedKinematics, X_target: np.ndarray, q0: np.ndarray, *, iter
             break
         Jw = J * W[None, :, None]
         ew = e * W[None, :]
-        A = Jw @ np.swapaxes(Jw, 1, 2) + lam2 * eye6
-        dq = np.einsum("nji,nj->ni", Jw, np.linalg.solve(A, ew[..., None])[..., 0])
+        if inv_w is None:
+            A = Jw @ np.swapaxes(Jw, 1, 2) + lam2 * eye6
+            dq = np.einsum("nji,nj->ni", Jw, np.linalg.solve(A, ew[..., None])[..., 0])
+        else:
+            A = (Jw * inv_w) @ np.swapaxes(Jw, 1, 2) + lam2 * eye6
+            dq = inv_w * np.einsum("nji,nj->ni", Jw, np.linalg.solve(A, ew[..., None])[..., 0])
         norm = np.abs(dq).max(axis=1, keepdims=True)
         dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-12))
         q = np.where(active[:, None], np.clip(q + dq, kin.lower + limit_margin, kin.upper - limit_margin), q)
