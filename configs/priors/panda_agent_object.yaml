@@ -1,8 +1,10 @@
 # The shipped agent-object (grasp) prior of the Panda hand: models/priors/panda_agent_object/.
 # Data: grasps verified in Drake simulation, made by
-#   h2a gen-grasps --hand panda --objects cup,cup_tall,cup_handle,mug --n 40 --out data/dro_panda --jobs 1 --augment 8
-#   h2a grasp-dataset data/dro_panda --out data/priors/panda_grasps
-data: data/priors/panda_grasps
+#   h2a gen-grasps --hand panda --objects cup,cup_tall,cup_handle,mug,bowl,bowl_wide,cookie_box --n 40 --out data/dro_panda_v2 --jobs 1 --augment 8
+#   h2a grasp-dataset data/dro_panda_v2 --out data/priors/panda_grasps_v2
+# (OOD-only objects such as bowl_deep are left out.) 8000 steps: at 2500 the samples had not yet
+# separated the two grasp modes (rim pinch, 0.4 cm wide; whole cup from above, 6.5 cm).
+data: data/priors/panda_grasps_v2
 out: models/priors/panda_agent_object
 prior:
   kind: agent_object
@@ -16,11 +18,11 @@ prior:
 augment: {rotation: yaw, target_rotation: yaw, yaw_range_deg: 180.0, translation_std: 0.0}
 train:
   batch_size: 64
-  steps: 2500
+  steps: 8000
   lr: 1.0e-3
   lr_warmup_steps: 100
   ema_decay: 0.999
-  checkpoint_every: 500
+  checkpoint_every: 1000
   eval_every: 250
   seed: 0
   device: auto

@@ -1,6 +1,7 @@
 # The shipped object-object prior of PourInBowl's pour phase: models/priors/pour_in_bowl_pour/.
 # Data: trajectories the video pipeline extracted from the project's synthetic S1/S2 demos (never their ground truth):
 #   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --out data/demos/pour_in_bowl
+#   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --seed 12 --out data/demos/pour_in_bowl
 #   h2a dataset build data/demos/pour_in_bowl --out data/priors/pour_in_bowl_pour --jobs 2
 data: data/priors/pour_in_bowl_pour
 out: models/priors/pour_in_bowl_pour
