@@ -82,3 +82,17 @@ def test_simulating_commands_refuse_a_hardware_scenario(command, capsys, tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "!Hardware backend" in err[0]
     assert not (tmp_path / "e").exists()
+
+
+@pytest.mark.slow
+def test_demo_runs_the_whole_diagram_and_writes_a_replay(tmp_path, capsys):
+    html = tmp_path / "demo.html"
+    rc = main(["demo", "--html", str(html)])
+    out = capsys.readouterr().out
+    result = json.loads(out[: out.rindex("}") + 1])
+    assert result["task"] == "pour_in_bowl" and result["variant"] == "S1" and result["method"] == "steering"
+    assert rc == (0 if result["success"] else 1)
+    # it planned every phase and executed them (a failure would name its stage; never a bare "failed")
+    assert result["num_assemblies"] == 64 * 21 and result["sim_time_s"] > 5.0
+    assert result["success"] or result["failure_reason"]["stage"] == "execution"
+    assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()

@@ -37,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="the main job: what `make demo` runs")
     p.add_argument("--html", type=Path, default=Path("out/demo.html"), metavar="OUT",
                    help="where to write the Meshcat replay (default out/demo.html)")
+    p.add_argument("--seed", type=int, default=0, help="trial seed (default 0)")
     p.set_defaults(func=_run_demo)
 
 
@@ -173,14 +174,21 @@ def _run_solve_privileged(args: argparse.Namespace) -> int:
 
 
 def _run_demo(args: argparse.Namespace) -> int:
-    """Until the learned pipeline lands: the privileged solver on PourInBowl S1, shown in Meshcat."""
+    """The whole diagram on PourInBowl S1 (``h2a run`` with Meshcat): perceive, steer the shipped priors,
+    plan, execute; served live in Meshcat and written as a self-contained replay."""
+    from h2a_drake.app import AppConfig, load_priors, run_trial
     from h2a_drake.config import load_scenario
+    from h2a_drake.io import write_text_atomic
     from h2a_drake.paths import DIAGRAMS_DIR
 
     scenario = load_scenario(DIAGRAMS_DIR / "pour_in_bowl.scenarios.yaml", "S1")
+    config = AppConfig(seed=args.seed)
+    phases, priors = load_priors(config, scenario)
     meshcat = start_meshcat()
-    summary = solve_privileged(scenario, [0], meshcat=meshcat, html=args.html)
-    trial = summary["trials"][0]
-    print(json.dumps({k: summary[k] for k in ("task", "variant", "method")} | trial, indent=2))
+    result = run_trial(scenario, args.seed, config, meshcat=meshcat, phases=phases, priors=priors)
+    out = result.to_json()
+    print(json.dumps({k: out[k] for k in ("task", "variant", "seed", "method", "success", "failure_reason",
+                                          "planning_wall_time_s", "num_assemblies", "sim_time_s")}, indent=2))
+    write_text_atomic(args.html, meshcat.StaticHtml())
     print(f"replay written to {args.html} (open it in a browser)")
-    return 0 if trial["success"] else 1
+    return 0 if result.success else 1
