@@ -44,6 +44,18 @@ class AppConfig:
     acceleration_scale: float = 0.3
 
 
+def config_for_robot(config: AppConfig, scenario: Scenario) -> AppConfig:
+    """``config`` with the hand of the scenario's robot: a TIAGo scenario uses the wide gripper's grasp prior
+    (``wide_agent_object``) where ``config.hand`` is left at the Panda's; the object–object priors are the
+    same files for every robot."""
+    from h2a_drake.robots.kinds import hand_of
+
+    hand = hand_of(scenario.robot.kind)
+    if config.hand == "panda" and hand != "panda":
+        return dc.replace(config, hand=hand)
+    return config
+
+
 def prior_path(config: AppConfig, task: str, phase) -> Path:
     """Where the prior of a skeleton phase lives: the hand's grasp prior, or the task phase's skill."""
     name = f"{config.hand}_agent_object" if phase.type == PhaseType.AGENT_OBJECT else f"{task}_{phase.name}"
@@ -54,6 +66,7 @@ def load_priors(config: AppConfig, scenario: Scenario):
     """(interaction phases, loaded priors) of the scenario's task skeleton; one clear line if one is missing."""
     from h2a_drake.priors.checkpoint import load_prior
 
+    config = config_for_robot(config, scenario)
     task = get_task(scenario.task)
     phases, priors = [], []
     for ph in task.skeleton:
@@ -85,12 +98,18 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     from h2a_drake.systems.prior_sampler import PriorSampler
     from h2a_drake.systems.steering import Steering, SteeringSystemParams
 
+    from h2a_drake.robots.kinds import motion_limits
+
     task = get_task(scenario.task)
+    kind = scenario.robot.kind
+    # The robot's facts the systems need (the Panda: their defaults, so its diagram is unchanged).
+    robot = {} if kind == "panda" else {"robot": kind, "X_WBase": scenario.robot.X_WBase.GetDeterministicValue()}
     builder = DiagramBuilder()
     builder.AddSystem(station)
     cams = list(station.info.camera_names)
     perception = builder.AddNamedSystem("perception", PointCloudPerception(PointCloudPerceptionParams(
-        camera_names=cams, objects=[(o.name, o.model) for o in scenario.objects if not o.fixed])))
+        camera_names=cams, objects=[(o.name, o.model) for o in scenario.objects if not o.fixed], **robot,
+        **({} if kind == "panda" else {"finger_width": scenario.robot.hand_open_width}))))
     for cam in cams:
         for signal in (ports.DEPTH_IMAGE, ports.RGB_IMAGE, ports.CAMERA_POSE, ports.CAMERA_INFO):
             name = f"{cam}.{signal}"
@@ -104,16 +123,28 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
 
     compose_params = ComposeParams(method=config.method, steering=SteeringParams(
         num_particles=config.num_particles, beta=config.beta, seed=config.seed))
-    steering = builder.AddNamedSystem("steering", Steering(SteeringSystemParams(compose=compose_params),
+    steering_params = SteeringSystemParams(compose=compose_params, **robot)
+    if kind != "panda":
+        steering_params = dc.replace(steering_params, open_width=scenario.robot.hand_open_width)
+    steering = builder.AddNamedSystem("steering", Steering(steering_params,
                                                            releases=task.releases(), meshcat=meshcat))
     builder.Connect(sampler.GetOutputPort("prior_set"), steering.GetInputPort("prior_set"))
     builder.Connect(perception.GetOutputPort("scene_cloud"), steering.GetInputPort("scene_cloud"))
     builder.Connect(perception.GetOutputPort("object_clouds"), steering.GetInputPort("object_clouds"))
     builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), steering.GetInputPort(ports.ARM_STATE_ESTIMATED))
 
-    kto = builder.AddNamedSystem("trajectory_optimizer", KinematicTrajectoryOptimizer(
-        KinematicTrajectoryOptimizerParams(trajopt=TrajOptParams(velocity_scale=config.velocity_scale,
-                                                                 acceleration_scale=config.acceleration_scale))))
+    kto_params = KinematicTrajectoryOptimizerParams(trajopt=TrajOptParams(velocity_scale=config.velocity_scale,
+                                                                          acceleration_scale=config.acceleration_scale))
+    if kind != "panda":
+        from pydrake.math import RollPitchYaw
+
+        from h2a_drake.planning.collision_world import CollisionWorldParams
+
+        X = robot["X_WBase"]
+        kto_params = dc.replace(kto_params, robot=kind, base_xyz=tuple(X.translation()),
+                                base_rpy=tuple(RollPitchYaw(X.rotation()).vector()),
+                                world=CollisionWorldParams(finger_width=scenario.robot.hand_open_width))
+    kto = builder.AddNamedSystem("trajectory_optimizer", KinematicTrajectoryOptimizer(kto_params))
     builder.Connect(steering.GetOutputPort("planning_scene_cloud"), kto.GetInputPort("scene_cloud"))
     builder.Connect(steering.GetOutputPort("planning_object_clouds"), kto.GetInputPort("object_clouds"))
     builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), kto.GetInputPort(ports.ARM_STATE_ESTIMATED))
@@ -121,8 +152,12 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
 
     to_exec = builder.AddNamedSystem("plan_to_execution", _PlanToExecution(scenario.robot.hand_open_width))
     builder.Connect(kto.GetOutputPort("plan"), to_exec.get_input_port())
-    executor = builder.AddNamedSystem("executor", Executor(ExecutorParams(velocity_scale=0.6, acceleration_scale=0.6,
-                                                                          jerk_scale=0.2),
+    exec_params = ExecutorParams(velocity_scale=0.6, acceleration_scale=0.6, jerk_scale=0.2)
+    if kind != "panda":
+        vmax, amax, jmax = motion_limits(kind)
+        exec_params = dc.replace(exec_params, num_joints=station.info.num_arm_positions, max_velocity=tuple(vmax),
+                                 max_acceleration=tuple(amax), max_jerk=tuple(jmax))
+    executor = builder.AddNamedSystem("executor", Executor(exec_params,
                                                            hand_open_width=scenario.robot.hand_open_width))
     builder.Connect(to_exec.get_output_port(), executor.GetInputPort("plan"))
     builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), executor.GetInputPort(ports.ARM_STATE_ESTIMATED))
@@ -134,7 +169,12 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     if mcap_log is not None:
         from h2a_drake.systems.mcap_logger import McapLogger
 
-        logger = builder.AddNamedSystem("mcap_logger", McapLogger(mcap_log))
+        if kind == "panda":
+            logger = builder.AddNamedSystem("mcap_logger", McapLogger(mcap_log))
+        else:
+            from h2a_drake.robots.tiago import JOINT_NAMES
+
+            logger = builder.AddNamedSystem("mcap_logger", McapLogger(mcap_log, joint_names=JOINT_NAMES))
         builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), logger.GetInputPort(ports.ARM_STATE_ESTIMATED))
         builder.Connect(executor.GetOutputPort(ports.ARM_POSITION), logger.GetInputPort(ports.ARM_POSITION))
         builder.Connect(executor.GetOutputPort(ports.HAND_COMMAND), logger.GetInputPort(ports.HAND_COMMAND))
@@ -191,6 +231,7 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
     """Builds station and app for (scenario, seed), plans, executes in simulation, judges."""
     from h2a_drake.station import MakeStation
 
+    config = config_for_robot(config, scenario)
     if phases is None or priors is None:
         phases, priors = load_priors(config, scenario)
     config = dc.replace(config, seed=seed)

@@ -44,7 +44,14 @@ class ObjectPlacement:
 
 @dc.dataclass
 class RobotConfig:
-    """The arm and its hand. ``X_WBase`` is the arm base (panda_link0) in the world."""
+    """The robot and its hand.
+
+    ``kind``: ``panda`` (default; ``X_WBase`` is panda_link0 on the table, ``q0`` its 7 joints) or ``tiago``
+    (``X_WBase`` is tiago_base_origin, the floor point under its moving base, z = −0.75 m; ``q0`` its 11
+    chain coordinates base x, y (m, about X_WBase), yaw, torso lift (m), arm_1..7; its PD gains are
+    :data:`h2a_drake.robots.tiago.PD_GAINS`, so ``arm_kp``/``arm_kd`` are unused; the hand is the wide
+    gripper, ``hand_open_width`` up to 0.14 m). See :mod:`h2a_drake.robots.kinds`.
+    """
 
     kind: str = "panda"
     X_WBase: Transform = dc.field(default_factory=Transform)
@@ -258,8 +265,14 @@ def _validate(scenario: Scenario, path: Path, name: str) -> None:
         seen.add(o.name)
         if not np.all(np.isfinite([o.x, o.y, o.yaw_deg, o.randomize_xy_m, o.randomize_yaw_deg])):
             raise H2AError(f"{where}: object {o.name!r} has a non-finite placement")
-    if len(scenario.robot.q0) != 7:
-        raise H2AError(f"{where}: robot.q0 needs 7 joint values, got {len(scenario.robot.q0)}")
+    from h2a_drake.robots.kinds import ROBOT_KINDS, robot_dof
+
+    if scenario.robot.kind not in ROBOT_KINDS:
+        raise H2AError(f"{where}: unknown robot.kind {scenario.robot.kind!r} (known: {', '.join(ROBOT_KINDS)})")
+    dof = robot_dof(scenario.robot.kind)
+    if len(scenario.robot.q0) != dof:
+        raise H2AError(f"{where}: robot.q0 needs {dof} joint values for a {scenario.robot.kind}, "
+                       f"got {len(scenario.robot.q0)}")
 
 
 def require_sim_backend(scenario: "Scenario", command: str, instead: str) -> None:

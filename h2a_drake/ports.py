@@ -7,9 +7,9 @@ except where a config explicitly asks for privileged perception.
 
 | port | direction | value |
 |---|---|---|
-| ``arm.position`` | input | (7,) commanded arm joint positions, rad |
-| ``arm.state_estimated`` | output | (14,) measured arm joint positions then velocities |
-| ``hand.command`` | input | (1,) commanded finger width (distance between the fingers), m, 0 … 0.08; a value below 0 (down to −0.04) closes onto whatever is held with a grip force that grows with the gap (the width controller is a PD on the finger positions; −0.03 gives ~25–35 N per finger) |
+| ``arm.position`` | input | (n,) commanded positions of the robot's chain (rad; m for prismatic joints) |
+| ``arm.state_estimated`` | output | (2n,) measured chain positions then velocities |
+| ``hand.command`` | input | (1,) commanded finger width (distance between the fingers), m, 0 … 0.08 (TIAGo's wide gripper 0 … 0.14); a value below 0 (down to −0.04) closes onto whatever is held with a grip force that grows with the gap (the width controller is a PD on the finger positions; −0.03 gives ~25–35 N per finger) |
 | ``hand.state`` | output | (2,) measured finger width, m, and its rate, m/s |
 | ``camera{i}.rgb_image`` | output | ImageRgba8U, 640×480 by default |
 | ``camera{i}.depth_image`` | output | ImageDepth32F, metres along the optical axis (0/inf where none) |
@@ -20,6 +20,15 @@ except where a config explicitly asks for privileged perception.
 | ``sim.contact_results`` | output | ContactResults |
 | ``sim.query_object`` | output | SceneGraph QueryObject |
 | ``sim.camera{i}.label_image`` | output | ImageLabel16I, the render label of each pixel |
+
+**The robot's chain** (a design decision, so that every application system is robot-agnostic and the Executor
+streams one vector): ``arm.position`` / ``arm.state_estimated`` carry the robot's whole actuated body chain, in
+the order of its :class:`~h2a_drake.planning.kinematics.BatchedKinematics`, whatever of it is an "arm". The
+Panda: n = 7 (panda_joint1..7). TIAGo: n = 11 (base x, y (m, about the scenario's ``X_WBase``), base yaw,
+torso lift (m), arm_1..7; :data:`h2a_drake.robots.tiago.JOINT_NAMES`), the station splitting the command over
+its base, torso and arm. A built station says n as ``station.info.num_arm_positions`` (and its kind as
+``station.info.robot_kind``); :func:`h2a_drake.robots.kinds.robot_dof` gives it from the scenario's
+``robot.kind``. ``hand.*`` is the same for every robot: one width in, width and rate out.
 """
 
 ARM_POSITION = "arm.position"

@@ -1,6 +1,7 @@
 """``MakeStation``: the simulated robot cell, exporting the port contract of :mod:`h2a_drake.ports`.
 
-The station is a Drake Diagram: a discrete (SAP) MultibodyPlant with the table, the Panda arm and hand,
+The station is a Drake Diagram: a discrete (SAP) MultibodyPlant with the table, the robot (``robot.kind``:
+the Panda arm and hand on the table, or TIAGo, base on the floor, with the wide gripper),
 the task objects and the task's extra bodies; a SceneGraph with a VTK renderer; RGB-D cameras; the arm's
 joint position controller and the hand's width controller. The robot's controllers are the plant's own
 PD-controlled actuators (implicit in SAP, hence stable at stiff gains); the arm and hand bodies are
@@ -58,6 +59,9 @@ class StationInfo:
     seed: int | None
     X_WO: dict  # initial object poses (name -> RigidTransform)
     camera_names: list[str]
+    #: The robot kind and the length of ``arm.position`` (its chain: the Panda 7, TIAGo 11).
+    robot_kind: str = "panda"
+    num_arm_positions: int = 7
 
 
 def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat | None = None,
@@ -97,7 +101,14 @@ def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat
 
     # Robot.
     X_WBase = scenario.robot.X_WBase.GetDeterministicValue()
-    panda = add_panda(plant, X_WBase, with_hand=True)
+    tiago = None
+    if scenario.robot.kind == "tiago":
+        from h2a_drake.robots.tiago import add_tiago
+
+        tiago = add_tiago(plant, scene_graph, X_WBase, with_hand=True)
+        panda = None
+    else:
+        panda = add_panda(plant, X_WBase, with_hand=True)
 
     # Objects.
     prepare_objects()
@@ -114,6 +125,8 @@ def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat
 
     # Robot controllers: PD-controlled actuators, gravity compensated bodies.
     robot = scenario.robot
+    if tiago is not None:
+        return _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago, meshcat)
     for joint_name in panda.arm_joint_names:
         _actuator_of(plant, joint_name, panda.arm).set_controller_gains(
             PdControllerGains(p=robot.arm_kp, d=robot.arm_kd))
@@ -177,6 +190,101 @@ def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat
     diagram.set_name("station")
     diagram.info = StationInfo(scenario=scenario, seed=seed, X_WO=X_WO, camera_names=camera_names)
     diagram.panda = panda
+    diagram.robot = panda
+    return diagram
+
+
+def _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago, meshcat) -> Diagram:
+    """The rest of MakeStation for TIAGo: gains, default state, the chain's ports, cameras, ground truth.
+
+    ``arm.position`` (11) is the chain base x, y, yaw, torso, arm_1..7 (:data:`h2a_drake.robots.tiago.JOINT_NAMES`);
+    one interpolator gives its desired state, split over the base, torso and arm instances' PD inputs, and
+    ``arm.state_estimated`` is [q (11); v (11)] gathered from their state outputs. The robot rides on its
+    holonomic joints: its gravity is off and its bodies do not collide with the floor.
+    """
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+    from pydrake.systems.primitives import Multiplexer
+
+    from h2a_drake.robots.tiago import set_tiago_pd_gains
+
+    robot = scenario.robot
+    set_tiago_pd_gains(plant, tiago, hand_gains=(robot.hand_kp, robot.hand_kd))
+    for instance in tiago.instances:
+        plant.set_gravity_enabled(instance, False)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    floor = [g for g in plant.GetCollisionGeometriesForBody(plant.world_body()) if inspector.GetName(g).endswith("floor")]
+    robot_geoms = GeometrySet()
+    for instance in tiago.instances:
+        for b in plant.GetBodyIndices(instance):
+            robot_geoms.Add(plant.GetCollisionGeometriesForBody(plant.get_body(b)))
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeBetween(GeometrySet(floor), robot_geoms))
+
+    for placement in scenario.objects:
+        if not placement.fixed:
+            body = plant.GetBodyByName("body", plant.GetModelInstanceByName(placement.name))
+            plant.SetDefaultFloatingBaseBodyPose(body, X_WO[placement.name])
+    task.set_extra_default_poses(plant, scenario, X_WO, seed)
+    q0 = np.asarray(robot.q0, dtype=float)
+    plant.SetDefaultPositions(tiago.base, q0[:3])
+    plant.SetDefaultPositions(tiago.torso, q0[3:4])
+    plant.SetDefaultPositions(tiago.arm, q0[4:])
+    half = 0.5 * robot.hand_open_width
+    plant.SetDefaultPositions(tiago.hand, [half, half])
+
+    n, dt = len(q0), plant.time_step()
+    arm_interp = builder.AddNamedSystem(
+        "arm_command_interpolator", StateInterpolatorWithDiscreteDerivative(n, dt, suppress_initial_transient=True))
+    builder.ExportInput(arm_interp.get_input_port(), ports.ARM_POSITION)
+    parts = ((tiago.base, range(0, 3)), (tiago.torso, range(3, 4)), (tiago.arm, range(4, n)))
+    mux = builder.AddNamedSystem("arm_state_mux", Multiplexer([2 * len(r) for _, r in parts]))
+    offset = 0
+    gather = np.zeros((2 * n, 2 * n))  # [qb vb qt vt qa va] -> [q; v]
+    for k, (instance, rows) in enumerate(parts):
+        rows = np.array(list(rows))
+        pick = np.zeros((2 * len(rows), 2 * n))
+        pick[np.arange(len(rows)), rows] = 1.0
+        pick[len(rows) + np.arange(len(rows)), n + rows] = 1.0
+        split = builder.AddNamedSystem(f"arm_desired_state_{k}", MatrixGain(pick))
+        builder.Connect(arm_interp.get_output_port(), split.get_input_port())
+        builder.Connect(split.get_output_port(), plant.get_desired_state_input_port(instance))
+        builder.Connect(plant.get_state_output_port(instance), mux.get_input_port(k))
+        gather[rows, offset + np.arange(len(rows))] = 1.0
+        gather[n + rows, offset + len(rows) + np.arange(len(rows))] = 1.0
+        offset += 2 * len(rows)
+    to_chain = builder.AddNamedSystem("arm_state_to_chain", MatrixGain(gather))
+    builder.Connect(mux.get_output_port(0), to_chain.get_input_port())
+    builder.ExportOutput(to_chain.get_output_port(), ports.ARM_STATE_ESTIMATED)
+    # Hand: width command -> symmetric finger targets (each finger opens by half the width).
+    width_to_fingers = builder.AddNamedSystem("hand_width_to_fingers", MatrixGain(np.array([[0.5], [0.5]])))
+    hand_interp = builder.AddNamedSystem(
+        "hand_command_interpolator", StateInterpolatorWithDiscreteDerivative(2, dt, suppress_initial_transient=True))
+    builder.Connect(width_to_fingers.get_output_port(), hand_interp.get_input_port())
+    builder.Connect(hand_interp.get_output_port(), plant.get_desired_state_input_port(tiago.hand))
+    builder.ExportInput(width_to_fingers.get_input_port(), ports.HAND_COMMAND)
+    fingers_to_width = builder.AddNamedSystem(
+        "hand_state_to_width", MatrixGain(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])))
+    builder.Connect(plant.get_state_output_port(tiago.hand), fingers_to_width.get_input_port())
+    builder.ExportOutput(fingers_to_width.get_output_port(), ports.HAND_STATE)
+
+    camera_names = []
+    for spec in scenario.cameras:
+        _add_camera(builder, plant, scene_graph, spec)
+        camera_names.append(spec.name)
+    builder.ExportOutput(plant.get_body_poses_output_port(), ports.SIM_BODY_POSES)
+    builder.ExportOutput(plant.get_state_output_port(), ports.SIM_PLANT_STATE)
+    builder.ExportOutput(plant.get_contact_results_output_port(), ports.SIM_CONTACT_RESULTS)
+    builder.ExportOutput(scene_graph.get_query_output_port(), ports.SIM_QUERY_OBJECT)
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                       MeshcatVisualizerParams(role=Role.kIllustration, prefix="station"))
+    diagram = builder.Build()
+    diagram.set_name("station")
+    diagram.info = StationInfo(scenario=scenario, seed=seed, X_WO=X_WO, camera_names=camera_names,
+                               robot_kind="tiago", num_arm_positions=n)
+    diagram.tiago = tiago
+    diagram.robot = tiago
     return diagram
 
 

@@ -21,8 +21,10 @@ def test_every_scenario_builds_with_the_port_contract(file, name):
     assert ports.port_map(station) == expected
     assert len(station.info.camera_names) >= 2
     context = station.CreateDefaultContext()
-    assert station.GetOutputPort(ports.ARM_STATE_ESTIMATED).Eval(context).shape == (14,)
-    np.testing.assert_allclose(station.GetOutputPort(ports.ARM_STATE_ESTIMATED).Eval(context)[:7], scenario.robot.q0)
+    n = station.info.num_arm_positions  # the robot's chain: the Panda 7, TIAGo 11
+    assert n == len(scenario.robot.q0)
+    assert station.GetOutputPort(ports.ARM_STATE_ESTIMATED).Eval(context).shape == (2 * n,)
+    np.testing.assert_allclose(station.GetOutputPort(ports.ARM_STATE_ESTIMATED).Eval(context)[:n], scenario.robot.q0)
     np.testing.assert_allclose(station.GetOutputPort(ports.HAND_STATE).Eval(context), [scenario.robot.hand_open_width, 0])
 
 

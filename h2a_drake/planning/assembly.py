@@ -14,7 +14,8 @@ waypoint warm-started from the previous one along the segment, within the joint 
 :func:`~h2a_drake.planning.trajopt.plan_free_motion` for the chosen particle; here they are the pairs of
 configurations they must join.
 
-Shapes: M particles, H waypoints, poses (…,4,4) homogeneous, configurations (…,7).
+Shapes: M particles, H waypoints, poses (…,4,4) homogeneous, configurations (…,n): the robot's chain
+(the Panda 7, TIAGo 11).
 """
 
 from __future__ import annotations
@@ -124,19 +125,23 @@ def assemble(segments: list[Segment], X_WO: dict, kin: BatchedKinematics, q_star
     for seg in segments:
         if seg.X_rel.shape[0] != M:
             raise H2AError(f"segment {seg.name!r} has {seg.X_rel.shape[0]} particles, expected {M}")
-    q_start = np.asarray(q_start, float).reshape(7)
+    n = kin.num_joints
+    q_start = np.asarray(q_start, float).reshape(-1)
+    if q_start.shape != (n,):
+        raise H2AError(f"q_start needs the robot's {n} joint values, got {q_start.size}")
     targets, grasps = segment_targets(segments, X_WO)
     q_prev = np.tile(q_start, (M, 1))
     qs, res, conns = [], [], []
     for seg, X in zip(segments, targets):
         H = X.shape[1]
-        q_seg = np.empty((M, H, 7))
+        q_seg = np.empty((M, H, n))
         r_seg = np.empty((M, H))
         q_from = q_prev.copy()
         q = q_prev
         for h in range(H):
             iters = params.first_iterations if h == 0 else params.step_iterations
-            q, r = ik_dls(kin, X[:, h], q, iterations=iters, damping=params.damping)
+            q, r = ik_dls(kin, X[:, h], q, iterations=iters, damping=params.damping,
+                          joint_weights=kin.joint_weights)
             q_seg[:, h], r_seg[:, h] = q, r
         conns.append((q_from, q_seg[:, 0].copy()))
         qs.append(q_seg)

@@ -257,6 +257,21 @@ class CollisionWorld:
     resolution: float
     params: CollisionWorldParams
     build_time_s: float
+    #: The robot kind (:mod:`h2a_drake.robots.kinds`): "panda" (``handles`` PandaHandles, q (7,)) or "tiago"
+    #: (TiagoHandles, q (11,): base x, y, yaw, torso, arm 1..7; ``arm_q_indices`` are those 11).
+    kind: str = "panda"
+
+    @property
+    def dof(self) -> int:
+        """Length of the planned configuration q."""
+        return len(self.arm_q_indices)
+
+    @property
+    def robot_instances(self) -> tuple:
+        """The robot's model instances in the planning plant (arm and hand; TIAGo also base and torso)."""
+        if self.kind == "panda":
+            return (self.handles.arm, self.handles.hand)
+        return tuple(self.handles.instances)
 
     @property
     def plant_context(self):
@@ -336,19 +351,25 @@ def build_collision_world(points: np.ndarray | None, params: CollisionWorldParam
                           X_WBase: RigidTransform | None = None,
                           attached_points_E: np.ndarray | None = None,
                           exclude_points: list[np.ndarray] | None = None,
-                          exclude_margin: float | None = None) -> CollisionWorld:
+                          exclude_margin: float | None = None, robot: str = "panda") -> CollisionWorld:
     """Builds the planning world from a world-frame cloud.
 
     Args:
         points: (N,3) world-frame cloud (None or empty: free space).
         params: build parameters.
-        X_WBase: the Panda base pose (default identity).
+        X_WBase: the robot base pose (default identity): panda_link0, or TIAGo's tiago_base_origin (the floor
+            under its moving base).
         attached_points_E: (M,3) cloud of a grasped tool in the TCP frame E; becomes boxes welded to the hand,
             filtered against the hand and fingers (object–object phases).
         exclude_points: clouds (tool, target) whose neighbourhood (``exclude_margin``, default 1.5 cells) is
             removed from the obstacles, where contact is intended.
+        robot: the robot kind, "panda" or "tiago". TIAGo's base moves, so ``params.base_keep_out`` (the
+            Panda's mount on the table) does not apply to it.
     """
+    from h2a_drake.robots.kinds import check_kind
     from h2a_drake.robots.panda import add_panda, apply_srdf_collision_filters
+
+    check_kind(robot)
 
     params = params or CollisionWorldParams()
     t0 = time.perf_counter()
@@ -368,7 +389,7 @@ def build_collision_world(points: np.ndarray | None, params: CollisionWorldParam
         pts = pts[keep]
     X_WB = X_WBase if X_WBase is not None else RigidTransform()
     keep_out = None
-    if params.base_keep_out is not None:
+    if params.base_keep_out is not None and robot == "panda":
         corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
         klo, khi = np.asarray(params.base_keep_out[0], float), np.asarray(params.base_keep_out[1], float)
         c_W = X_WB.multiply((klo + corners * (khi - klo)).T).T
@@ -377,8 +398,13 @@ def build_collision_world(points: np.ndarray | None, params: CollisionWorldParam
 
     builder = RobotDiagramBuilder(time_step=0.0)
     plant, scene_graph = builder.plant(), builder.scene_graph()
-    handles = add_panda(plant, X_WB, with_hand=True)
-    apply_srdf_collision_filters(plant, scene_graph, handles)
+    if robot == "panda":
+        handles = add_panda(plant, X_WB, with_hand=True)
+        apply_srdf_collision_filters(plant, scene_graph, handles)
+    else:
+        from h2a_drake.robots.tiago import add_tiago
+
+        handles = add_tiago(plant, scene_graph, X_WB, with_hand=True)
     world = plant.world_body()
     props = ProximityProperties()
     centres, sizes = 0.5 * (lo + hi), hi - lo
@@ -388,19 +414,22 @@ def build_collision_world(points: np.ndarray | None, params: CollisionWorldParam
         _attach_tool(plant, scene_graph, handles, np.asarray(attached_points_E, float), params)
     plant.Finalize()
     diagram = builder.Build()
-    instances = [handles.arm, handles.hand]
+    instances = [handles.arm, handles.hand] if robot == "panda" else list(handles.instances)
     checker = SceneGraphCollisionChecker(
         model=diagram, robot_model_instances=instances, edge_step_size=params.edge_step,
         env_collision_padding=params.env_padding, self_collision_padding=params.self_padding,
         implicit_context_parallelism=False)
     plant = checker.model().plant()
-    arm_idx = np.array([plant.GetJointByName(n, handles.arm).position_start() for n in handles.arm_joint_names])
+    if robot == "panda":
+        arm_idx = np.array([plant.GetJointByName(n, handles.arm).position_start() for n in handles.arm_joint_names])
+    else:
+        arm_idx = handles.q_indices(plant)
     finger_idx = np.array([plant.GetJointByName(n, handles.hand).position_start() for n in handles.finger_joint_names])
     q_template = np.zeros(plant.num_positions())
     q_template[finger_idx] = 0.5 * params.finger_width
     return CollisionWorld(checker=checker, handles=handles, arm_q_indices=arm_idx, finger_q_indices=finger_idx,
                           q_template=q_template, box_lo=lo, box_hi=hi, cell_keys=keys, resolution=res,
-                          params=params, build_time_s=time.perf_counter() - t0)
+                          params=params, build_time_s=time.perf_counter() - t0, kind=robot)
 
 
 def _attach_tool(plant, scene_graph, handles, points_E: np.ndarray, params: CollisionWorldParams) -> None:
@@ -418,7 +447,11 @@ def _attach_tool(plant, scene_graph, handles, points_E: np.ndarray, params: Coll
                                         f"attached_tool_{i}", ProximityProperties())
     tool_set = GeometrySet(plant.GetBodyFrameIdOrThrow(tool.index()))
     manager = scene_graph.collision_filter_manager()
-    for n in ("panda_hand", "panda_leftfinger", "panda_rightfinger"):
+    if plant.HasBodyNamed("panda_hand", handles.hand):
+        names = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+    else:  # any other hand: every body of its instance (the tool body itself rides on it too)
+        names = tuple(plant.get_body(b).name() for b in plant.GetBodyIndices(handles.hand) if b != tool.index())
+    for n in names:
         f = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(n, handles.hand).index())
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(tool_set, GeometrySet(f)))
 
@@ -460,7 +493,7 @@ def robot_primitives(world: CollisionWorld) -> RobotPrimitives:
     probe = world_gids[0] if world_gids else None
     bodies = []
     caps, sphs, boxes = [], [], []
-    for inst in (world.handles.arm, world.handles.hand):
+    for inst in world.robot_instances:
         for bi in plant.GetBodyIndices(inst):
             body = plant.get_body(bi)
             fid = plant.GetBodyFrameIdIfExists(bi)

@@ -90,10 +90,15 @@ class RobotSpheres:
     r: np.ndarray  # (S,)
 
     @classmethod
-    def from_world(cls, world, kin: BatchedKinematics, skip_links: tuple[int, ...] = (0, 1)) -> "RobotSpheres":
-        """Spheres of every robot primitive except those on ``skip_links`` (links 0 and 1 stand on the base
-        and only turn about the vertical axis: their clearance to the table is the same for every particle)."""
+    def from_world(cls, world, kin: BatchedKinematics, skip_links: tuple[int, ...] | None = None) -> "RobotSpheres":
+        """Spheres of every robot primitive except those on ``skip_links``. Default: the Panda's links 0 and 1
+        (they stand on the base and only turn about the vertical axis: their clearance to the table is the
+        same for every particle); TIAGo's links 0..2 (the floor origin and the x, y slides, which carry no
+        geometry: its base_link rides on the yaw link 3 and moves, so it is kept)."""
         from h2a_drake.planning.collision_world import robot_primitives
+
+        if skip_links is None:
+            skip_links = (0, 1) if getattr(world, "kind", "panda") == "panda" else (0, 1, 2)
 
         prims = robot_primitives(world)
         names = [b.name() for b in prims.bodies]
@@ -119,14 +124,27 @@ class RobotSpheres:
         return cls(np.asarray(links), np.asarray(ps), np.asarray(rs))
 
     def centres(self, X_WL: np.ndarray) -> np.ndarray:
-        """(N,8,4,4) link poses -> (N,S,3) sphere centres in W."""
+        """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W."""
         X = X_WL[:, self.link]  # (N,S,4,4)
         return np.einsum("nsij,sj->nsi", X[..., :3, :3], self.p_L) + X[..., :3, 3]
 
 
 def batch_kinematics(world) -> BatchedKinematics:
-    """BatchedKinematics of a collision world's planning plant (fingers at the world's held opening)."""
+    """BatchedKinematics of a collision world's planning plant (fingers at the world's held opening).
+
+    The Panda: its 7 arm joints, the hand and panda_link8 riding on link 7. TIAGo: its 11-joint chain (base
+    x, y, yaw, torso, arm 1..7), every other robot body (base_link, the head, the hand, ...) riding on its
+    chain link, and the robot's ik_dls joint weights (:func:`h2a_drake.robots.kinds.ik_joint_weights`).
+    """
     plant = world.plant
+    if getattr(world, "kind", "panda") != "panda":
+        from h2a_drake.robots.kinds import ik_joint_weights
+
+        joints = world.handles.joints(plant)
+        chain = {j.child_body().index() for j in joints} | {joints[0].parent_body().index()}
+        extra = [plant.get_body(b) for m in world.robot_instances for b in plant.GetBodyIndices(m) if b not in chain]
+        kin = BatchedKinematics.from_joints(plant, joints, world.handles.ee_frame, world.q_template, extra_bodies=extra)
+        return dc.replace(kin, joint_weights=ik_joint_weights(world.kind))
     hand = world.handles.hand
     extra = [plant.get_body(b) for b in plant.GetBodyIndices(hand)]
     extra += [plant.GetBodyByName("panda_link8", world.handles.arm)] if plant.HasBodyNamed("panda_link8", world.handles.arm) else []

@@ -95,6 +95,9 @@ class BatchedKinematics:
     prismatic: np.ndarray | None = None  # (n,) bool; None: all revolute
     X_JC: np.ndarray | None = None  # (n,4,4) child link in the joint's child frame; None: identity
     joint_names: tuple = ()
+    #: ik_dls weights of the robot's joints (None: unweighted), which its callers pass on (TIAGo's base
+    #: should move only where the arm cannot reach: :func:`h2a_drake.robots.kinds.ik_joint_weights`).
+    joint_weights: np.ndarray | None = None
 
     @property
     def num_joints(self) -> int:

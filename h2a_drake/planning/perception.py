@@ -96,6 +96,8 @@ def self_filter(points: np.ndarray, sphere_centres: np.ndarray, sphere_radii: np
     reach = sphere_radii.max() + margin
     near = np.flatnonzero(np.all((points >= sphere_centres.min(axis=0) - reach)
                                  & (points <= sphere_centres.max(axis=0) + reach), axis=1))
+    if len(near) == 0:  # the robot is away from every point (a mobile base far from the table)
+        return keep
     d, i = cKDTree(sphere_centres).query(points[near], k=min(8, len(sphere_radii)))
     d, i = d.reshape(len(near), -1), i.reshape(len(near), -1)
     inside = np.any(d <= sphere_radii[i] + margin, axis=1)

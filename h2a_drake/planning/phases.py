@@ -34,7 +34,8 @@ from h2a_drake.planning.trajopt import (
 
 @dc.dataclass
 class PhaseRequest:
-    """One phase to plan. ``waypoints`` (K,7) arm configurations; ``hand_width`` m during the phase."""
+    """One phase to plan. ``waypoints`` (K,n) configurations of the robot's chain (the Panda n = 7, TIAGo 11;
+    one (n,) vector is one waypoint); ``hand_width`` m during the phase."""
 
     name: str
     kind: str  # "free" | "interaction"
@@ -52,9 +53,10 @@ class PhaseRequest:
     def __post_init__(self):
         if self.kind not in ("free", "interaction"):
             raise H2AError(f"phase {self.name!r}: kind must be free or interaction, got {self.kind!r}")
-        w = np.asarray(self.waypoints, float).reshape(-1, 7) if np.size(self.waypoints) else np.zeros((0, 7))
+        w = np.atleast_2d(np.asarray(self.waypoints, float)) if np.size(self.waypoints) else np.zeros((0, 7))
+        w = w.reshape(-1, w.shape[-1])
         if len(w) == 0 or not np.all(np.isfinite(w)):
-            raise H2AError(f"phase {self.name!r}: needs one or more finite 7-joint waypoints")
+            raise H2AError(f"phase {self.name!r}: needs one or more finite waypoints (joint vectors)")
         self.waypoints = w
 
 
@@ -62,7 +64,7 @@ class PhaseRequest:
 class PhasePlan:
     name: str
     t: np.ndarray  # (N,) from 0
-    q: np.ndarray  # (N,7)
+    q: np.ndarray  # (N,n)
     hand_width: float
     method: str
     min_distance_m: float
@@ -77,7 +79,7 @@ class PlanResult:
     failed_constraint: str = ""
 
     def joint_trajectory(self) -> PiecewisePolynomial | None:
-        """All phases back to back as one first-order-hold trajectory of the 7 arm joints."""
+        """All phases back to back as one first-order-hold trajectory of the robot's chain."""
         if not self.phases:
             return None
         ts, qs, t0 = [], [], 0.0
@@ -104,11 +106,12 @@ class WorldCache:
     """Collision worlds of one scene, built once per (excluded objects, attached object, grasp) key."""
 
     def __init__(self, scene_points: np.ndarray, object_points: dict[str, np.ndarray] | None,
-                 params: CollisionWorldParams, X_WBase=None):
+                 params: CollisionWorldParams, X_WBase=None, robot: str = "panda"):
         self.scene = np.asarray(scene_points, float).reshape(-1, 3)
         self.objects = {k: np.asarray(v, float).reshape(-1, 3) for k, v in (object_points or {}).items()}
         self.params = params
         self.X_WBase = X_WBase
+        self.robot = robot
         self._worlds: dict = {}
 
     def get(self, exclude: tuple[str, ...] = (), attached_E: np.ndarray | None = None, key_extra=None) -> CollisionWorld:
@@ -116,7 +119,7 @@ class WorldCache:
         if key not in self._worlds:
             pts = [self.scene] + [v for k, v in self.objects.items() if k not in exclude]
             self._worlds[key] = build_collision_world(np.vstack(pts), self.params, X_WBase=self.X_WBase,
-                                                      attached_points_E=attached_E)
+                                                      attached_points_E=attached_E, robot=self.robot)
         return self._worlds[key]
 
 
@@ -183,7 +186,11 @@ def plan_phases(cache: WorldCache, q_start: np.ndarray, phases: list[PhaseReques
                 params: TrajOptParams | None = None) -> PlanResult:
     """Plans the phases in order (module docstring)."""
     params = params or TrajOptParams()
-    q_cur = np.asarray(q_start, float).reshape(7)
+    q_cur = np.asarray(q_start, float).reshape(-1)
+    for ph in phases:
+        if ph.waypoints.shape[1] != q_cur.size:
+            raise H2AError(f"phase {ph.name!r}: waypoints of {ph.waypoints.shape[1]} joints for a robot of "
+                           f"{q_cur.size}")
     done: list[PhasePlan] = []
     grasp: dict = {}  # attached object -> its cloud in E
     for ph in phases:

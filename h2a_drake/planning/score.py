@@ -84,7 +84,7 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
         excl_conn.append((held,) if held else ())
         exclude = (seg.tool,) if seg.kind == AGENT_OBJECT else (seg.tool, seg.target)
         H = q.shape[1]
-        d = _clearance(kin, spheres, scene, q.reshape(-1, 7), exclude).reshape(M, H)
+        d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
         coll.append(np.maximum(0.0, params.safe_distance - d) / params.safe_distance)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool
@@ -99,7 +99,7 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     conn_hits = []
     for (qa, qb), exclude in zip(assembly.connections, excl_conn):
         Q = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]  # (M,K,7)
-        d = _clearance(kin, spheres, scene, Q.reshape(-1, 7), tuple(e for e in exclude if e)).reshape(M, -1)
+        d = _clearance(kin, spheres, scene, Q.reshape(-1, kin.num_joints), tuple(e for e in exclude if e)).reshape(M, -1)
         conn_hits.append((d < 0.0).mean(axis=1))
     connection = np.mean(conn_hits, axis=0) if conn_hits else np.zeros(M)
     terms = {"ik": ik, "collision": collision, "joint_limit": joint_limit, "connection": connection}

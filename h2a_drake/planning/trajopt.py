@@ -129,6 +129,15 @@ def _failure(reason: str, constraint: str, timings: dict, phase: str = "free") -
 # ----------------------------------------------------------------------------------------------------
 
 
+def _acceleration_limits(world: CollisionWorld) -> np.ndarray:
+    """The robot's joint acceleration limits (the Panda's datasheet; others: :mod:`h2a_drake.robots.kinds`)."""
+    if getattr(world, "kind", "panda") == "panda":
+        return PANDA_ACCELERATION_LIMITS
+    from h2a_drake.robots.kinds import motion_limits
+
+    return motion_limits(world.kind)[1]
+
+
 def _limits(world: CollisionWorld, params: TrajOptParams):
     plant = world.plant
     nq = plant.num_positions()
@@ -137,7 +146,7 @@ def _limits(world: CollisionWorld, params: TrajOptParams):
     q_lo[fi] = q_hi[fi] = world.q_template[fi]
     v_hi = plant.GetVelocityUpperLimits().copy() * params.velocity_scale
     a_hi = np.full(nq, 1.0)
-    a_hi[world.arm_q_indices] = PANDA_ACCELERATION_LIMITS * params.acceleration_scale
+    a_hi[world.arm_q_indices] = _acceleration_limits(world) * params.acceleration_scale
     v_hi[fi] = 1e-3
     return q_lo, q_hi, v_hi, a_hi
 
@@ -297,7 +306,7 @@ def rrt_connect(world: CollisionWorld, q0: np.ndarray, q1: np.ndarray, params: T
         return checker.CheckEdgeCollisionFree(world.full_q(a), world.full_q(b))
 
     cap = params.rrt_max_nodes
-    nodes = [np.empty((cap, 7)), np.empty((cap, 7))]
+    nodes = [np.empty((cap, world.dof)), np.empty((cap, world.dof))]
     parents = [np.full(cap, -1, int), np.full(cap, -1, int)]
     count = [1, 1]
     nodes[0][0], nodes[1][0] = q0, q1
@@ -471,12 +480,13 @@ def time_polyline(world: CollisionWorld, Q_full: np.ndarray, params: TrajOptPara
 
 def _validate(world: CollisionWorld, q: np.ndarray, name: str, phase: str) -> tuple[np.ndarray, str | None]:
     q = np.asarray(q, float).reshape(-1)
-    if q.shape != (7,) or not np.all(np.isfinite(q)):
-        raise H2AError(f"{name} must be 7 finite joint values, got {q.tolist()}")
+    if q.shape != (world.dof,) or not np.all(np.isfinite(q)):
+        raise H2AError(f"{name} must be {world.dof} finite joint values, got {q.tolist()}")
     lo, hi = world.joint_limits()
     if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
         j = int(np.argmax(np.maximum(lo - q, q - hi)))
-        return q, f"{name} violates the limits of panda_joint{j + 1} ({q[j]:.3f} not in [{lo[j]:.3f}, {hi[j]:.3f}])"
+        joint = f"panda_joint{j + 1}" if getattr(world, "kind", "panda") == "panda" else world.handles.joint_names[j]
+        return q, f"{name} violates the limits of {joint} ({q[j]:.3f} not in [{lo[j]:.3f}, {hi[j]:.3f}])"
     if not world.collision_free(q):
         return q, f"{name} is in collision: {world.collision_report(q)}"
     return q, None

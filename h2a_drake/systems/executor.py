@@ -19,10 +19,15 @@ from h2a_drake.execution.plan import (
 @dc.dataclass
 class ExecutorParams:
     period: float = 0.01  # control period, s
-    velocity_scale: float = 0.5  # fraction of the Panda's limits ruckig may use
+    velocity_scale: float = 0.5  # fraction of the robot's limits ruckig may use
     acceleration_scale: float = 0.3
     jerk_scale: float = 0.05
     num_joints: int = 7
+    #: The robot's joint limits (num_joints each; :func:`h2a_drake.robots.kinds.motion_limits`); None: the
+    #: Panda's (Franka's datasheet).
+    max_velocity: tuple | None = None
+    max_acceleration: tuple | None = None
+    max_jerk: tuple | None = None
 
 
 @dc.dataclass
@@ -61,9 +66,16 @@ class Executor(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("arm.state_estimated", 2 * n)
         # Discrete state: q(n), v(n), a(n), width, segment index, segment start time, initialised flag.
         self._x = self.DeclareDiscreteState(3 * n + 4)
-        self._vmax = PANDA_MAX_VELOCITY[:n] * params.velocity_scale
-        self._amax = PANDA_MAX_ACCELERATION[:n] * params.acceleration_scale
-        self._jmax = PANDA_MAX_JERK[:n] * params.jerk_scale
+        limits = []
+        for given, panda in ((params.max_velocity, PANDA_MAX_VELOCITY), (params.max_acceleration, PANDA_MAX_ACCELERATION),
+                             (params.max_jerk, PANDA_MAX_JERK)):
+            lim = panda[:n] if given is None else np.asarray(given, float)
+            if lim.shape != (n,) or not np.all(lim > 0):
+                raise ValueError(f"Executor: need {n} positive joint limits, got {lim.tolist()}")
+            limits.append(lim)
+        self._vmax = limits[0] * params.velocity_scale
+        self._amax = limits[1] * params.acceleration_scale
+        self._jmax = limits[2] * params.jerk_scale
         self._open = hand_open_width
         self.DeclarePeriodicDiscreteUpdateEvent(params.period, 0.0, self._Update)
         self.DeclareVectorOutputPort("arm.position", n, self._CalcPosition)

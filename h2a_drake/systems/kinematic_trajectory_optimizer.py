@@ -29,6 +29,8 @@ class KinematicTrajectoryOptimizerParams:
     #: The robot base pose in the world (the planning plant's weld), xyz m + rpy rad.
     base_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: The robot kind (:mod:`h2a_drake.robots.kinds`); ``arm.state_estimated`` is [q; v] of its chain.
+    robot: str = "panda"
 
     def X_WBase(self) -> RigidTransform:
         from pydrake.math import RollPitchYaw
@@ -58,7 +60,7 @@ class KinematicTrajectoryOptimizer(LeafSystem):
 
     - ``scene_cloud``: PointCloud, world frame, the scene less the task objects (or everything);
     - ``object_clouds``: dict name -> (N,3) world-frame array of each task object (optional);
-    - ``arm.state_estimated``: [q (7); v (7)];
+    - ``arm.state_estimated``: [q (n); v (n)] of the robot's chain (the Panda n = 7, TIAGo 11);
     - ``plan_request``: list of :class:`~h2a_drake.planning.phases.PhaseRequest`;
     - ``plan``: :class:`~h2a_drake.planning.phases.PlanResult` (``success=False``, reason "not planned yet"
       until the first event).
@@ -69,7 +71,10 @@ class KinematicTrajectoryOptimizer(LeafSystem):
         self._params = params or KinematicTrajectoryOptimizerParams()
         self._scene = self.DeclareAbstractInputPort("scene_cloud", AbstractValue.Make(PointCloud()))
         self._objects = self.DeclareAbstractInputPort("object_clouds", AbstractValue.Make({}))
-        self._state = self.DeclareVectorInputPort("arm.state_estimated", 14)
+        from h2a_drake.robots.kinds import robot_dof
+
+        self._dof = robot_dof(self._params.robot)
+        self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * self._dof)
         self._request = self.DeclareAbstractInputPort("plan_request", AbstractValue.Make([]))
         self._plan_index = self.DeclareAbstractState(
             AbstractValue.Make(PlanResult(False, "not planned yet", [])))
@@ -79,14 +84,15 @@ class KinematicTrajectoryOptimizer(LeafSystem):
     def _UpdatePlan(self, context, state) -> EventStatus:
         scene = cloud_points(self._scene.Eval(context))
         objects = self._objects.Eval(context) if self._objects.HasValue(context) else {}
-        q = np.asarray(self._state.Eval(context))[:7]
+        q = np.asarray(self._state.Eval(context))[:self._dof]
         request = self._request.Eval(context)
         p = self._params
         if not request:
             result = PlanResult(False, "empty plan request", [])
         else:
             try:
-                cache = WorldCache(scene, {k: cloud_points(v) for k, v in objects.items()}, p.world, p.X_WBase())
+                cache = WorldCache(scene, {k: cloud_points(v) for k, v in objects.items()}, p.world, p.X_WBase(),
+                                   robot=p.robot)
                 result = plan_phases(cache, q, list(request), p.trajopt)
             except H2AError as exc:  # bad input (a shape, a missing object): a failure, not a crash
                 result = PlanResult(False, str(exc), [], failed_constraint="input")

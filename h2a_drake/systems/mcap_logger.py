@@ -36,11 +36,14 @@ class McapLogger(LeafSystem):
         - composition (optional)
     """
 
-    def __init__(self, log: McapRunLog, params: McapLoggerParams = McapLoggerParams()):
+    def __init__(self, log: McapRunLog, params: McapLoggerParams = McapLoggerParams(), joint_names=None):
+        """``joint_names``: the robot chain's (default the Panda's 7); the arm ports are sized by them."""
         super().__init__()
         self._log = log
-        self._state = self.DeclareVectorInputPort("arm.state_estimated", 14)
-        self._command = self.DeclareVectorInputPort("arm.position", 7)
+        self._joints = list(ARM_JOINTS if joint_names is None else joint_names)
+        n = len(self._joints)
+        self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * n)
+        self._command = self.DeclareVectorInputPort("arm.position", n)
         self._hand_command = self.DeclareVectorInputPort("hand.command", 1)
         self._hand_state = self.DeclareVectorInputPort("hand.state", 2)
         self._cloud = self.DeclareAbstractInputPort("scene_cloud", AbstractValue.Make(np.zeros((0, 3))))
@@ -51,8 +54,9 @@ class McapLogger(LeafSystem):
     def _PublishSignals(self, context) -> EventStatus:
         t = context.get_time()
         x = self._state.Eval(context)
-        self._log.joint_states("/arm/state", t, ARM_JOINTS, x[:7], x[7:])
-        self._log.joint_states("/arm/command", t, ARM_JOINTS, self._command.Eval(context))
+        n = len(self._joints)
+        self._log.joint_states("/arm/state", t, self._joints, x[:n], x[n:])
+        self._log.joint_states("/arm/command", t, self._joints, self._command.Eval(context))
         self._log.joint_states("/hand/command", t, ["width"], self._hand_command.Eval(context))
         h = self._hand_state.Eval(context)
         self._log.joint_states("/hand/state", t, ["width"], h[:1], h[1:])

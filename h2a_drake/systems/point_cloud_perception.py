@@ -37,6 +37,12 @@ class PointCloudPerceptionParams:
     #: Read the sim's label images: object name -> render label. None: geometric segmentation (default).
     privileged_labels: dict[str, int] | None = None
     use_rgb: bool = True
+    #: The robot the self-filter removes (:mod:`h2a_drake.robots.kinds`), its base pose in W (None: identity)
+    #: and the finger opening its model holds (None: the planning default); ``arm.state_estimated`` is [q; v]
+    #: of its chain.
+    robot: str = "panda"
+    X_WBase: object = None
+    finger_width: float | None = None
 
 
 def _to_cloud(points: np.ndarray) -> PointCloud:
@@ -90,10 +96,20 @@ class PointCloudPerception(LeafSystem):
                 ports["label"] = self.DeclareAbstractInputPort(f"sim.{name}.label_image",
                                                                AbstractValue.Make(ImageLabel16I()))
             self._cams.append(ports)
-        self._state = self.DeclareVectorInputPort("arm.state_estimated", 14)
+        from h2a_drake.robots.kinds import robot_dof
+
+        self._dof = robot_dof(params.robot)
+        self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * self._dof)
         self._models = [ObjectModel.from_catalogue(n, m, params.algorithm.model_points) for n, m in params.objects]
         # The robot's spheres for the self-filter (a robot-only planning world, built once).
-        world = build_collision_world(None)
+        if params.robot == "panda" and params.X_WBase is None and params.finger_width is None:
+            world = build_collision_world(None)
+        else:
+            from h2a_drake.planning.collision_world import CollisionWorldParams
+
+            wp = CollisionWorldParams() if params.finger_width is None else CollisionWorldParams(
+                finger_width=params.finger_width)
+            world = build_collision_world(None, wp, X_WBase=params.X_WBase, robot=params.robot)
         self._kin = batch_kinematics(world)
         self._spheres = RobotSpheres.from_world(world, self._kin, skip_links=())
         empty = PerceptionResult(np.zeros((0, 3)), None, {}, np.zeros((0, 3)))
@@ -122,7 +138,7 @@ class PointCloudPerception(LeafSystem):
                 d = np.asarray(depth, float)
                 valid = np.isfinite(d) & (d > p.algorithm.depth_min) & (d < p.algorithm.depth_max)
                 labels.append(np.asarray(ports["label"].Eval(context).data)[..., 0][valid])
-        q = np.asarray(self._state.Eval(context))[:7]
+        q = np.asarray(self._state.Eval(context))[:self._dof]
         centres = self._spheres.centres(self._kin.link_poses(q[None]))[0]
         result = perceive(clouds, self._models, p.algorithm, (centres, self._spheres.r))
         if p.privileged_labels is not None:

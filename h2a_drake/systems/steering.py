@@ -41,6 +41,11 @@ class SteeringSystemParams:
     carry_arc_m: float = 0.05
     carry_step_m: float = 0.03
     carry_step_deg: float = 6.0
+    #: The robot (:mod:`h2a_drake.robots.kinds`) whose kinematics Γ and the phases use, and its base pose in W
+    #: (None: identity). ``arm.state_estimated`` is [q; v] of its chain; its kinematics hold the fingers at
+    #: ``open_width`` (the Panda: the planning default).
+    robot: str = "panda"
+    X_WBase: object = None
 
 
 @dc.dataclass
@@ -94,15 +99,22 @@ class Steering(LeafSystem):
 
         self._params = params
         self._releases = releases or {}
-        world = build_collision_world(None)
+        if params.robot == "panda" and params.X_WBase is None:
+            world = build_collision_world(None)
+        else:
+            from h2a_drake.planning.collision_world import CollisionWorldParams
+
+            world = build_collision_world(None, CollisionWorldParams(finger_width=params.open_width),
+                                          X_WBase=params.X_WBase, robot=params.robot)
         self._kin = batch_kinematics(world)
+        self._dof = self._kin.num_joints
         self._spheres = RobotSpheres.from_world(world, self._kin)
         from h2a_drake.systems.prior_sampler import PriorSet
 
         self._priors = self.DeclareAbstractInputPort("prior_set", AbstractValue.Make(PriorSet([], [], {}, {})))
         self._scene = self.DeclareAbstractInputPort("scene_cloud", AbstractValue.Make(PointCloud()))
         self._objects = self.DeclareAbstractInputPort("object_clouds", AbstractValue.Make({}))
-        self._state = self.DeclareVectorInputPort("arm.state_estimated", 14)
+        self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * self._dof)
         empty = SteeringOutput(False, None, [], {}, {"ready": False})
         self._index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self.DeclareStateOutputPort("steering", self._index)
@@ -127,7 +139,7 @@ class Steering(LeafSystem):
             return EventStatus.Failed(self, "no bound priors: run the PriorSampler first")
         scene = _cloud_points(self._scene.Eval(context))
         objects = {k: _cloud_points(v) for k, v in self._objects.Eval(context).items()}
-        q = np.asarray(self._state.Eval(context))[:7]
+        q = np.asarray(self._state.Eval(context))[:self._dof]
         problem = CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
                                      q, self._kin, self._spheres, SceneClearance(scene, objects),
                                      object_clouds=objects)
@@ -183,7 +195,7 @@ class Steering(LeafSystem):
 
     def _cartesian(self, q_from: np.ndarray, offset_E: np.ndarray | None, offset_W: np.ndarray | None,
                    steps: int = 5) -> np.ndarray:
-        """Waypoints (steps, 7) moving the TCP by ``offset_E`` (hand frame) and/or ``offset_W`` (world)."""
+        """Waypoints (steps, n) moving the TCP by ``offset_E`` (hand frame) and/or ``offset_W`` (world)."""
         X0 = self._kin.tcp_pose(q_from[None])[0]
         q = q_from[None].copy()
         out = []
@@ -193,12 +205,12 @@ class Steering(LeafSystem):
                 X[:3, 3] += X0[:3, :3] @ (s * offset_E)
             if offset_W is not None:
                 X[:3, 3] += s * offset_W
-            q, _ = ik_dls(self._kin, X[None], q, iterations=30)
+            q, _ = ik_dls(self._kin, X[None], q, iterations=30, joint_weights=self._kin.joint_weights)
             out.append(q[0].copy())
         return np.array(out)
 
     def _carry(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray | None:
-        """Waypoints (K,7) from q_from to q_to moving the TCP straight (raised by an arc) and turning it
+        """Waypoints (K,n) from q_from to q_to moving the TCP straight (raised by an arc) and turning it
         uniformly, solved by damped least squares; None when IK misses a pose by more than 5 mm / 3 deg,
         jumps by more than 0.5 rad between waypoints, or ends elsewhere than q_to."""
         p = self._params
@@ -214,7 +226,8 @@ class Steering(LeafSystem):
         X[:, 2, 3] += p.carry_arc_m * np.sin(np.pi * s)
         # Seeded by the joint-space line between the ends (all at once): each solution stays near it, so
         # the redundant arm does not drift to another branch on the way.
-        Q, _ = ik_dls(self._kin, X, q_from[None] + s[:, None] * (q_to - q_from)[None], iterations=60)
+        Q, _ = ik_dls(self._kin, X, q_from[None] + s[:, None] * (q_to - q_from)[None], iterations=60,
+                      joint_weights=self._kin.joint_weights)
         e, _ = pose_error(self._kin.tcp_pose(Q), X)
         dr, dp = np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)
         jumps = np.abs(np.diff(np.vstack([q_from[None], Q]), axis=0)).max()
@@ -228,7 +241,7 @@ class Steering(LeafSystem):
         p = self._params
         out: list[PhaseRequest] = []
         held, q_last = None, np.asarray(q_start, float)
-        qs = [q[0] for q in result.assembly.q]  # (H,7) per segment
+        qs = [q[0] for q in result.assembly.q]  # (H,n) per segment
         for seg, q_seg in zip(result.segments, qs):
             if seg.kind == AGENT_OBJECT:
                 out.append(PhaseRequest(f"reach_{seg.tool}", "free", q_seg[:1], hand_width=p.open_width))
