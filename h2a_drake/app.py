@@ -101,6 +101,8 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     from h2a_drake.robots.kinds import motion_limits
 
     task = get_task(scenario.task)
+    # What perception must find: the movable objects, and any fixed one a skeleton phase acts on (a mug tree).
+    task_objects = {name.split(".")[0] for ph in task.skeleton for name in ph.objects}
     kind = scenario.robot.kind
     # The robot's facts the systems need (the Panda: their defaults, so its diagram is unchanged).
     robot = {} if kind == "panda" else {"robot": kind, "X_WBase": scenario.robot.X_WBase.GetDeterministicValue()}
@@ -108,7 +110,8 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     builder.AddSystem(station)
     cams = list(station.info.camera_names)
     perception = builder.AddNamedSystem("perception", PointCloudPerception(PointCloudPerceptionParams(
-        camera_names=cams, objects=[(o.name, o.model) for o in scenario.objects if not o.fixed], **robot,
+        camera_names=cams, objects=[(o.name, o.model) for o in scenario.objects
+                                    if not o.fixed or o.name in task_objects], **robot,
         **({} if kind == "panda" else {"finger_width": scenario.robot.hand_open_width}))))
     for cam in cams:
         for signal in (ports.DEPTH_IMAGE, ports.RGB_IMAGE, ports.CAMERA_POSE, ports.CAMERA_INFO):
