@@ -96,3 +96,16 @@ def test_demo_runs_the_whole_diagram_and_writes_a_replay(tmp_path, capsys):
     assert result["num_assemblies"] == 64 * 21 and result["sim_time_s"] > 5.0
     assert result["success"] or result["failure_reason"]["stage"] == "execution"
     assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
+
+
+def test_app_perceives_a_fixed_object_that_a_phase_acts_on():
+    from h2a_drake.app import AppConfig, MakeAppDiagram, load_priors
+    from h2a_drake.config import load_scenario
+    from h2a_drake.station import MakeStation
+
+    scenario = load_scenario(DIAGRAMS_DIR / "hang_mug_tree.scenarios.yaml", "OOD")  # a welded tree and kettle
+    phases, priors = load_priors(AppConfig(), scenario)
+    _, systems = MakeAppDiagram(MakeStation(scenario, 0), scenario, AppConfig(), phases, priors)
+    names = [name for name, _ in systems["perception"]._params.objects]
+    assert "mug" in names and "tree" in names  # the hang target, though fixed
+    assert "kettle" not in names  # fixed context stays part of the scene cloud
