@@ -1,0 +1,28 @@
+# The shipped object-object prior of PrepareTable's place_bowl phase: models/priors/prepare_table_place_bowl/.
+# Data: trajectories the video pipeline extracted from the project's synthetic S1/S2 demos (never their ground truth):
+#   h2a make-demos --task prepare_table --phase place_bowl --variants S1,S2 --n 16 --out data/demos/prepare_table_place_bowl
+#   (that run stopped at S2 seed 3, which no sampled camera saw; make-demos now skips such a seed:)
+#   h2a make-demos --task prepare_table --phase place_bowl --variants S2 --n 13 --seed 3 --out data/demos/prepare_table_place_bowl
+#   h2a dataset build data/demos/prepare_table_place_bowl --out data/priors/prepare_table_place_bowl --jobs 1
+data: data/priors/prepare_table_place_bowl
+out: models/priors/prepare_table_place_bowl
+prior:
+  kind: object_object
+  horizon: 16
+  num_points: 128
+  point_scale: 0.1
+  encoder: {kind: pointnet, feature_dim: 256, hidden: [32, 64, 128]}
+  unet: {down_dims: [32, 64], kernel_size: 5, n_groups: 8, time_embed_dim: 64, blocks_per_level: 1}
+  diffusion: {num_train_steps: 100, num_inference_steps: 20, schedule: squaredcos_cap_v2, sampler: ddpm, clip_x0: 4.0}
+augment: {rotation: yaw, target_rotation: shared, yaw_range_deg: 180.0, translation_std: 0.0}
+train:
+  batch_size: 64
+  steps: 6000
+  lr: 1.0e-3
+  lr_warmup_steps: 100
+  ema_decay: 0.999
+  checkpoint_every: 1000
+  eval_every: 500
+  seed: 0
+  device: auto
+  num_threads: 1       # 1: on a shared or small machine, 2 threads contend badly
