@@ -89,7 +89,7 @@ def test_demo_runs_the_whole_diagram_and_writes_a_replay(tmp_path, capsys):
     html = tmp_path / "demo.html"
     rc = main(["demo", "--html", str(html)])
     out = capsys.readouterr().out
-    result = json.loads(out[: out.rindex("}") + 1])
+    result = json.loads(out[out.index("{\n"): out.rindex("}") + 1])  # after the Meshcat URL line
     assert result["task"] == "pour_in_bowl" and result["variant"] == "S1" and result["method"] == "steering"
     assert rc == (0 if result["success"] else 1)
     # it planned every phase and executed them (a failure would name its stage; never a bare "failed")
