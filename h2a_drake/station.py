@@ -158,33 +158,9 @@ def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat
     builder.Connect(arm_interp.get_output_port(), plant.get_desired_state_input_port(panda.arm))
     builder.ExportInput(arm_interp.get_input_port(), ports.ARM_POSITION)
     builder.ExportOutput(plant.get_state_output_port(panda.arm), ports.ARM_STATE_ESTIMATED)
-    # Hand: width command -> symmetric finger targets.
-    width_to_fingers = builder.AddNamedSystem("hand_width_to_fingers", MatrixGain(np.array([[0.5], [0.5]])))
-    hand_interp = builder.AddNamedSystem(
-        "hand_command_interpolator", StateInterpolatorWithDiscreteDerivative(2, dt, suppress_initial_transient=True))
-    builder.Connect(width_to_fingers.get_output_port(), hand_interp.get_input_port())
-    builder.Connect(hand_interp.get_output_port(), plant.get_desired_state_input_port(panda.hand))
-    builder.ExportInput(width_to_fingers.get_input_port(), ports.HAND_COMMAND)
-    fingers_to_width = builder.AddNamedSystem(
-        "hand_state_to_width", MatrixGain(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])))
-    builder.Connect(plant.get_state_output_port(panda.hand), fingers_to_width.get_input_port())
-    builder.ExportOutput(fingers_to_width.get_output_port(), ports.HAND_STATE)
+    _add_hand_ports(builder, plant, panda.hand, dt)
 
-    # Cameras.
-    camera_names = []
-    for spec in scenario.cameras:
-        _add_camera(builder, plant, scene_graph, spec)
-        camera_names.append(spec.name)
-
-    # Ground truth, for tests, privileged solvers and success checks only.
-    builder.ExportOutput(plant.get_body_poses_output_port(), ports.SIM_BODY_POSES)
-    builder.ExportOutput(plant.get_state_output_port(), ports.SIM_PLANT_STATE)
-    builder.ExportOutput(plant.get_contact_results_output_port(), ports.SIM_CONTACT_RESULTS)
-    builder.ExportOutput(scene_graph.get_query_output_port(), ports.SIM_QUERY_OBJECT)
-
-    if meshcat is not None:
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
-                                       MeshcatVisualizerParams(role=Role.kIllustration, prefix="station"))
+    camera_names = _add_cameras_and_ground_truth(builder, plant, scene_graph, scenario, meshcat)
 
     diagram = builder.Build()
     diagram.set_name("station")
@@ -256,29 +232,9 @@ def _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago
     to_chain = builder.AddNamedSystem("arm_state_to_chain", MatrixGain(gather))
     builder.Connect(mux.get_output_port(0), to_chain.get_input_port())
     builder.ExportOutput(to_chain.get_output_port(), ports.ARM_STATE_ESTIMATED)
-    # Hand: width command -> symmetric finger targets (each finger opens by half the width).
-    width_to_fingers = builder.AddNamedSystem("hand_width_to_fingers", MatrixGain(np.array([[0.5], [0.5]])))
-    hand_interp = builder.AddNamedSystem(
-        "hand_command_interpolator", StateInterpolatorWithDiscreteDerivative(2, dt, suppress_initial_transient=True))
-    builder.Connect(width_to_fingers.get_output_port(), hand_interp.get_input_port())
-    builder.Connect(hand_interp.get_output_port(), plant.get_desired_state_input_port(tiago.hand))
-    builder.ExportInput(width_to_fingers.get_input_port(), ports.HAND_COMMAND)
-    fingers_to_width = builder.AddNamedSystem(
-        "hand_state_to_width", MatrixGain(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])))
-    builder.Connect(plant.get_state_output_port(tiago.hand), fingers_to_width.get_input_port())
-    builder.ExportOutput(fingers_to_width.get_output_port(), ports.HAND_STATE)
+    _add_hand_ports(builder, plant, tiago.hand, dt)
 
-    camera_names = []
-    for spec in scenario.cameras:
-        _add_camera(builder, plant, scene_graph, spec)
-        camera_names.append(spec.name)
-    builder.ExportOutput(plant.get_body_poses_output_port(), ports.SIM_BODY_POSES)
-    builder.ExportOutput(plant.get_state_output_port(), ports.SIM_PLANT_STATE)
-    builder.ExportOutput(plant.get_contact_results_output_port(), ports.SIM_CONTACT_RESULTS)
-    builder.ExportOutput(scene_graph.get_query_output_port(), ports.SIM_QUERY_OBJECT)
-    if meshcat is not None:
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
-                                       MeshcatVisualizerParams(role=Role.kIllustration, prefix="station"))
+    camera_names = _add_cameras_and_ground_truth(builder, plant, scene_graph, scenario, meshcat)
     diagram = builder.Build()
     diagram.set_name("station")
     diagram.info = StationInfo(scenario=scenario, seed=seed, X_WO=X_WO, camera_names=camera_names,
@@ -286,6 +242,41 @@ def _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago
     diagram.tiago = tiago
     diagram.robot = tiago
     return diagram
+
+
+def _add_hand_ports(builder: DiagramBuilder, plant: MultibodyPlant, hand, dt: float) -> None:
+    """``hand.command`` (width) -> symmetric finger targets (each finger opens by half the width), and the
+    fingers' state -> ``hand.state`` (width, rate)."""
+    width_to_fingers = builder.AddNamedSystem("hand_width_to_fingers", MatrixGain(np.array([[0.5], [0.5]])))
+    hand_interp = builder.AddNamedSystem(
+        "hand_command_interpolator", StateInterpolatorWithDiscreteDerivative(2, dt, suppress_initial_transient=True))
+    builder.Connect(width_to_fingers.get_output_port(), hand_interp.get_input_port())
+    builder.Connect(hand_interp.get_output_port(), plant.get_desired_state_input_port(hand))
+    builder.ExportInput(width_to_fingers.get_input_port(), ports.HAND_COMMAND)
+    fingers_to_width = builder.AddNamedSystem(
+        "hand_state_to_width", MatrixGain(np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])))
+    builder.Connect(plant.get_state_output_port(hand), fingers_to_width.get_input_port())
+    builder.ExportOutput(fingers_to_width.get_output_port(), ports.HAND_STATE)
+
+
+def _add_cameras_and_ground_truth(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph, scenario: Scenario,
+                                  meshcat) -> list[str]:
+    """The scenario's RGB-D cameras, the ``sim.*`` ground-truth outputs (for tests, privileged solvers and
+    success checks only) and the Meshcat view; returns the camera names."""
+    camera_names = []
+    for spec in scenario.cameras:
+        _add_camera(builder, plant, scene_graph, spec)
+        camera_names.append(spec.name)
+
+    builder.ExportOutput(plant.get_body_poses_output_port(), ports.SIM_BODY_POSES)
+    builder.ExportOutput(plant.get_state_output_port(), ports.SIM_PLANT_STATE)
+    builder.ExportOutput(plant.get_contact_results_output_port(), ports.SIM_CONTACT_RESULTS)
+    builder.ExportOutput(scene_graph.get_query_output_port(), ports.SIM_QUERY_OBJECT)
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                       MeshcatVisualizerParams(role=Role.kIllustration, prefix="station"))
+    return camera_names
 
 
 def _actuator_of(plant: MultibodyPlant, joint_name: str, instance):

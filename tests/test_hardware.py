@@ -1,7 +1,7 @@
 """The hardware station and the sim robot: the Hardware backend loads, the station exports the sim station's
 non-``sim.`` ports, the sim robot answers only through LCM, and PourInBowl S1 runs to success through LCM.
 
-Every LCM here is ``memq://`` in this process: the fixture ``_memq_only`` fails any test that opens another.
+Every LCM here is ``memq://`` in this process: the fixture ``memq_only`` (tests/conftest.py) fails any test that opens another.
 """
 
 import dataclasses as dc
@@ -22,19 +22,8 @@ HW_FILE = DIAGRAMS_DIR / "hardware_franka.scenarios.yaml"
 HW_NAME = "pour_in_bowl_S1"
 
 
-@pytest.fixture(autouse=True)
-def _memq_only(monkeypatch):
-    import pydrake.lcm
-
-    real = pydrake.lcm.DrakeLcm
-
-    def guarded(*args, **kwargs):
-        url = args[0] if args else kwargs.get("lcm_url", "")
-        if not (isinstance(url, str) and url.startswith("memq://")):
-            raise AssertionError(f"a test opened a non-memq LCM: {url!r}")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pydrake.lcm, "DrakeLcm", guarded)
+# Every LCM these tests open is in-process (tests/conftest.py: memq_only).
+pytestmark = pytest.mark.usefixtures("memq_only")
 
 
 @pytest.fixture(scope="module")

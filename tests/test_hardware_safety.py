@@ -19,19 +19,8 @@ from h2a_drake.paths import DIAGRAMS_DIR
 PERIOD = 0.002
 
 
-@pytest.fixture(autouse=True)
-def _memq_only(monkeypatch):
-    import pydrake.lcm
-
-    real = pydrake.lcm.DrakeLcm
-
-    def guarded(*args, **kwargs):
-        url = args[0] if args else kwargs.get("lcm_url", "")
-        if not (isinstance(url, str) and url.startswith("memq://")):
-            raise AssertionError(f"a test opened a non-memq LCM: {url!r}")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pydrake.lcm, "DrakeLcm", guarded)
+# Every LCM these tests open is in-process (tests/conftest.py: memq_only).
+pytestmark = pytest.mark.usefixtures("memq_only")
 
 
 @pytest.fixture(scope="module")

@@ -71,21 +71,11 @@ class _Monitor:
 def script_controller(station, script):
     """The controller diagram of a scripted plan: its arm and hand trajectories into the station's inputs
     (as :func:`h2a_drake.solvers.motion_script.execute_script` drives the simulation station)."""
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import TrajectorySource
+    from h2a_drake.solvers.motion_script import script_diagram
 
-    from h2a_drake import ports
-
-    q_traj, w_traj = script.trajectories()
-    builder = DiagramBuilder()
-    builder.AddSystem(station)
-    q_src = builder.AddNamedSystem("arm_trajectory", TrajectorySource(q_traj))
-    w_src = builder.AddNamedSystem("hand_trajectory", TrajectorySource(w_traj))
-    builder.Connect(q_src.get_output_port(), station.GetInputPort(ports.ARM_POSITION))
-    builder.Connect(w_src.get_output_port(), station.GetInputPort(ports.HAND_COMMAND))
-    diagram = builder.Build()
+    diagram, t_end = script_diagram(station, script)
     diagram.set_name("controller")
-    return diagram, q_traj.end_time()
+    return diagram, t_end
 
 
 def run_privileged_over_lcm(scenario: Scenario, seed: int, *, lcm=None, script=None, cameras: bool = False,

@@ -94,6 +94,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import Frame, ModelInstanceIndex
 
 from h2a_drake.errors import H2AError
+from h2a_drake.io import replace_dir
 from h2a_drake.paths import GENERATED_DIR, MODELS_DIR, PACKAGE_NAME, package_url
 
 SOURCE_DISTRIBUTION = "example-robot-data"
@@ -908,13 +909,7 @@ def prepare_tiago(force: bool = False, progress: bool = True, *, out_dir: str | 
                 "meshes": meshes,
             }, indent=2) + "\n")
             os.chmod(tmp, 0o755)
-            old = None
-            if out.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-                os.rename(out, old / out.name)
-            os.rename(tmp, out)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+            replace_dir(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

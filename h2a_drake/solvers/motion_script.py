@@ -198,9 +198,9 @@ def min_jerk_inverse_time(s: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def execute_script(station, script: MotionScript, extra_time: float = 0.0, *, realtime_rate: float = 0.0,
-                   meshcat=None):
-    """Simulates ``station`` driven by the script; returns (simulator, station_context)."""
+def script_diagram(station, script: MotionScript):
+    """(diagram, end time): the script's arm and hand trajectories into ``station``'s ``arm.position`` and
+    ``hand.command`` (a simulation station or the hardware one alike)."""
     q_traj, w_traj = script.trajectories()
     builder = DiagramBuilder()
     builder.AddSystem(station)
@@ -208,13 +208,19 @@ def execute_script(station, script: MotionScript, extra_time: float = 0.0, *, re
     w_src = builder.AddNamedSystem("hand_trajectory", TrajectorySource(w_traj))
     builder.Connect(q_src.get_output_port(), station.GetInputPort(ports.ARM_POSITION))
     builder.Connect(w_src.get_output_port(), station.GetInputPort(ports.HAND_COMMAND))
-    diagram = builder.Build()
+    return builder.Build(), q_traj.end_time()
+
+
+def execute_script(station, script: MotionScript, extra_time: float = 0.0, *, realtime_rate: float = 0.0,
+                   meshcat=None):
+    """Simulates ``station`` driven by the script; returns (simulator, station_context)."""
+    diagram, t_end = script_diagram(station, script)
     simulator = Simulator(diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     if meshcat is not None:
         meshcat.StartRecording()
     simulator.Initialize()
-    simulator.AdvanceTo(q_traj.end_time() + extra_time)
+    simulator.AdvanceTo(t_end + extra_time)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()

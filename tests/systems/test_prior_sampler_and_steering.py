@@ -63,12 +63,8 @@ def test_prior_sampler_fails_clearly_without_an_object():
         _bound(clouds, poses)
 
 
-@pytest.mark.parametrize("method", ["steering", "rejection"])
-def test_steering_composes_and_requests_phases(method):
-    table, clouds, poses = _scene()
-    sampler, sctx = _bound(clouds, poses)
-    params = SteeringSystemParams(compose=ComposeParams(method=method, steering=SteeringParams(num_particles=4, seed=1)))
-    dut = Steering(params, releases={"pour": False})
+def _run_steering(dut, sampler, sctx, table, clouds):
+    """Fixes the Steering system's inputs (bound priors, clouds, the arm at home), runs it; its context."""
     ctx = dut.CreateDefaultContext()
     dut.GetInputPort("prior_set").FixValue(ctx, sampler.GetOutputPort("prior_set").Eval(sctx))
     pc = PointCloud(len(table))
@@ -78,6 +74,16 @@ def test_steering_composes_and_requests_phases(method):
     dut.GetInputPort("arm.state_estimated").FixValue(ctx, np.concatenate([[0, -0.785, 0, -2.356, 0, 1.571, 0.785],
                                                                           np.zeros(7)]))
     dut.ExecuteForcedEvents(ctx)
+    return ctx
+
+
+@pytest.mark.parametrize("method", ["steering", "rejection"])
+def test_steering_composes_and_requests_phases(method):
+    table, clouds, poses = _scene()
+    sampler, sctx = _bound(clouds, poses)
+    params = SteeringSystemParams(compose=ComposeParams(method=method, steering=SteeringParams(num_particles=4, seed=1)))
+    dut = Steering(params, releases={"pour": False})
+    ctx = _run_steering(dut, sampler, sctx, table, clouds)
     summary = dut.GetOutputPort("composition").Eval(ctx)
     assert summary["method"] == method and summary["num_assemblies"] == 4 * 21
     assert set(summary["score_terms"]) >= {"ik", "collision", "joint_limit", "connection", "total"}
@@ -115,15 +121,7 @@ def test_steering_draws_its_particles_in_meshcat():
     meshcat = Meshcat()
     params = SteeringSystemParams(compose=ComposeParams(steering=SteeringParams(num_particles=4, seed=1)))
     dut = Steering(params, releases={"pour": False}, meshcat=meshcat)
-    ctx = dut.CreateDefaultContext()
-    dut.GetInputPort("prior_set").FixValue(ctx, sampler.GetOutputPort("prior_set").Eval(sctx))
-    pc = PointCloud(len(table))
-    pc.mutable_xyzs()[:] = table.T.astype(np.float32)
-    dut.GetInputPort("scene_cloud").FixValue(ctx, pc)
-    dut.GetInputPort("object_clouds").FixValue(ctx, clouds)
-    dut.GetInputPort("arm.state_estimated").FixValue(ctx, np.concatenate([[0, -0.785, 0, -2.356, 0, 1.571, 0.785],
-                                                                          np.zeros(7)]))
-    dut.ExecuteForcedEvents(ctx)
+    ctx = _run_steering(dut, sampler, sctx, table, clouds)
     # one drawn step per scoring: T = 20 reverse steps plus the final x_0
     assert len(dut.particle_paths) == 21 and all(meshcat.HasPath(p) for p in dut.particle_paths)
     assert meshcat.HasPath("/h2a/clouds/scene")
