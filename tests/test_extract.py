@@ -113,6 +113,11 @@ def test_cli_bad_input_one_line_no_output(demo, tmp_path, capsys):
     rc = main(["extract", str(out / e["recording"]), "--tool", "box:1,1,2", "--target", prompt["target"],
                "--out", str(traj)])
     assert rc != 0 and not traj.exists()
+    capsys.readouterr()
+    rc = main(["extract", str(out / e["recording"]), "--tool", prompt["tool"], "--target", prompt["target"],
+               "--out", str(traj), "--trim-end-still", "-1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--trim-end-still" in err[0] and not traj.exists()
 
 
 def test_dataset_build(demo, tmp_path):
