@@ -142,3 +142,33 @@ def test_lift_tracks_geometry_and_edge_rejection():
 @pytest.mark.skipif(not Sam2Segmenter.available(), reason="sam2 is not installed")
 def test_sam2_adapter_is_importable():
     assert Sam2Segmenter.available()
+
+
+def _shaded_translation(T: int = 20, size: int = 160, seed: int = 0) -> np.ndarray:
+    """A print texture moving +1 px/frame in x under a highlight sliding +2 px/frame: the shading of a turning
+    object, which does not move with its surface."""
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), 1.5)
+    tex = (tex - tex.min()) / (tex.max() - tex.min())
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+    frames = []
+    for t in range(T):
+        moving = cv2.warpAffine(tex, np.float32([[1, 0, 1.0 * t], [0, 1, 0]]), (size, size), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REFLECT)
+        light = 0.35 + 0.65 * np.exp(-((xx - 60 - 2.0 * t) ** 2 + (yy - 80) ** 2) / (2 * 35.0**2))
+        frames.append(np.clip(255 * (0.25 + 0.6 * moving) * light, 0, 255).astype(np.uint8))
+    return np.stack(frames)
+
+
+def test_local_contrast_normalisation_removes_the_shading_bias():
+    grays = _shaded_translation()
+    masks = np.ones(grays.shape, bool)
+    moved = {}
+    for sigma in (0.0, 3.0):
+        tr = LucasKanadeTracker(LKParams(max_tracks=100, normalize_sigma_px=sigma, mask_erode_px=12)).track(grays, masks)
+        ok = tr.visible[0] & tr.visible[-1]
+        assert ok.sum() >= 50
+        moved[sigma] = np.median(tr.uv[-1, ok, 0] - tr.uv[0, ok, 0])
+    truth = len(grays) - 1
+    assert abs(moved[0.0] - truth) > 0.2  # raw grey levels: the tracks are dragged along by the highlight
+    assert abs(moved[3.0] - truth) < 0.05
