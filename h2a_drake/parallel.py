@@ -19,19 +19,20 @@ from h2a_drake.errors import H2AError
 
 
 def map_jobs(fn: Callable, jobs: Sequence, *, workers: int | None = None, ray: str | None = None,
-             desc: str = "jobs", progress: bool = True, unit: str = "job") -> list:
+             desc: str = "jobs", progress: bool = True, unit: str = "job",
+             on_result: Callable[[int, object], None] | None = None) -> list:
     from tqdm import tqdm
 
     jobs = list(jobs)
     results: list = [None] * len(jobs)
     bar = tqdm(total=len(jobs), unit=unit, desc=desc, file=sys.stderr, disable=not progress)
+    done = _Done(results, bar, on_result)
     try:
         if ray:
-            _map_ray(fn, jobs, results, ray, workers, bar)
+            _map_ray(fn, jobs, done, ray, workers)
         elif (workers or os.cpu_count() or 1) == 1 or len(jobs) <= 1:
             for i, j in enumerate(jobs):
-                results[i] = fn(j)
-                bar.update(1)
+                done(i, fn(j))
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -40,14 +41,27 @@ def map_jobs(fn: Callable, jobs: Sequence, *, workers: int | None = None, ray: s
             with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
                 futures = {pool.submit(fn, j): i for i, j in enumerate(jobs)}
                 for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    bar.update(1)
+                    done(futures[fut], fut.result())
     finally:
         bar.close()
     return results
 
 
-def _map_ray(fn, jobs, results, address: str, workers: int | None, bar) -> None:
+class _Done:
+    """Stores job i's result, advances the bar, and tells ``on_result`` (e.g. to append it to a file), in
+    completion order."""
+
+    def __init__(self, results: list, bar, on_result):
+        self.results, self.bar, self.on_result = results, bar, on_result
+
+    def __call__(self, i: int, result) -> None:
+        self.results[i] = result
+        self.bar.update(1)
+        if self.on_result is not None:
+            self.on_result(i, result)
+
+
+def _map_ray(fn, jobs, done_cb: _Done, address: str, workers: int | None) -> None:
     try:
         import ray
     except ImportError:
@@ -68,10 +82,9 @@ def _map_ray(fn, jobs, results, address: str, workers: int | None, bar) -> None:
         refs = {remote.remote(j): i for i, j in enumerate(jobs)}
         pending = list(refs)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for ref in done:
-                results[refs[ref]] = ray.get(ref)
-            bar.update(len(done))
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                done_cb(refs[ref], ray.get(ref))
     finally:
         if started:
             ray.shutdown()

@@ -48,3 +48,10 @@ def test_eval_runs_a_trial_as_a_ray_task(tmp_path):
     assert t["task"] == "pour_in_bowl" and t["variant"] == "S1" and t["method"] == "rejection"
     assert t["num_assemblies"] > 0 and t["planning_wall_time_s"] > 0
     assert (out / "table.md").is_file()
+
+
+def test_on_result_hears_every_job_once_with_its_index():
+    heard = []
+    out = map_jobs(math.factorial, [5, 2, 4], workers=2, progress=False, on_result=lambda i, r: heard.append((i, r)))
+    assert out == [120, 2, 24]
+    assert sorted(heard) == [(0, 120), (1, 2), (2, 24)]

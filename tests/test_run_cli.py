@@ -109,3 +109,47 @@ def test_app_perceives_a_fixed_object_that_a_phase_acts_on():
     names = [name for name, _ in systems["perception"]._params.objects]
     assert "mug" in names and "tree" in names  # the hang target, though fixed
     assert "kettle" not in names  # fixed context stays part of the scene cloud
+
+
+def _fake_trial(calls):
+    def run(job):
+        file, name, seed, method = job[:4]
+        calls.append((name, seed, method))
+        return {"task": "pour_in_bowl", "variant": name, "seed": seed, "method": method, "success": seed % 2 == 0,
+                "failure_reason": None, "planning_wall_time_s": 1.0, "num_assemblies": 8, "sim_time_s": 1.0,
+                "file": str(file)}
+    return run
+
+
+def test_eval_keeps_finished_trials_and_resumes(tmp_path, monkeypatch):
+    import h2a_drake.commands.run as run_cmd
+
+    out = tmp_path / "eval"
+    out.mkdir()
+    done = _fake_trial([])(("diagrams/pour_in_bowl.scenarios.yaml", "S1", 0, "rejection"))
+    (out / "trials.partial.jsonl").write_text(json.dumps(done) + "\n" + '{"task": "pour_in_bo')  # cut short
+    calls = []
+    monkeypatch.setattr(run_cmd, "_eval_one", _fake_trial(calls))
+    args = ["eval", "--scenarios", POUR, "--names", "S1", "--seeds", "0-2", "--methods", "rejection", "--jobs", "1",
+            "--out", str(out)]
+    assert main(args + ["--resume"]) == 0
+    assert calls == [("S1", 1, "rejection"), ("S1", 2, "rejection")]  # seed 0 was kept
+    trials = json.loads((out / "trials.json").read_text())["trials"]
+    assert [t["seed"] for t in trials] == [0, 1, 2]
+    assert not (out / "trials.partial.jsonl").exists()
+    calls.clear()
+    assert main(args) == 0  # without --resume every trial runs again
+    assert len(calls) == 3
+
+
+def test_an_unexpected_trial_error_is_recorded_not_raised(monkeypatch):
+    import h2a_drake.app
+    from h2a_drake.commands.run import _eval_one
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(h2a_drake.app, "run_trial", broken)
+    r = _eval_one((POUR, "S1", 0, "rejection", 8, None))
+    assert r["success"] is False and r["failure_reason"]["stage"] == "error"
+    assert r["failure_reason"]["reason"].startswith("ZeroDivisionError: division by zero")

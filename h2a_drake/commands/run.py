@@ -36,6 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run trials as Ray tasks: an existing cluster's ADDRESS, auto, or local (a Ray instance on "
                         "127.0.0.1 for this run); needs pip install .[ray]")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the trials already in DIR/trials.partial.jsonl (an interrupted eval) and run the rest")
     p.set_defaults(func=_run_eval)
 
 
@@ -88,12 +90,23 @@ def _eval_one(job) -> dict:
 
     scenario = load_scenario(file, name)
     config = AppConfig(method=method, num_particles=particles, priors_dir=Path(priors) if priors else PRIORS_DIR)
+    failed = lambda stage, reason: {  # noqa: E731
+        "task": scenario.task, "variant": name, "seed": seed, "method": method, "success": False,
+        "failure_reason": {"stage": stage, "reason": reason}, "planning_wall_time_s": 0.0, "num_assemblies": 0,
+        "sim_time_s": 0.0, "file": str(file)}
     try:
         return run_trial(scenario, seed, config).to_json() | {"file": str(file)}
     except H2AError as e:
-        return {"task": scenario.task, "variant": name, "seed": seed, "method": method, "success": False,
-                "failure_reason": {"stage": "setup", "reason": str(e)}, "planning_wall_time_s": 0.0,
-                "num_assemblies": 0, "sim_time_s": 0.0, "file": str(file)}
+        return failed("setup", str(e))
+    except Exception as e:  # one broken trial is recorded, not the end of a long evaluation
+        import traceback
+
+        where = traceback.extract_tb(e.__traceback__)[-1]
+        return failed("error", f"{type(e).__name__}: {e} ({Path(where.filename).name}:{where.lineno})")
+
+
+def _job_key(file, name, seed, method) -> tuple:
+    return (Path(file).name, str(name), int(seed), str(method))
 
 
 def _run_eval(args: argparse.Namespace) -> int:
@@ -118,8 +131,32 @@ def _run_eval(args: argparse.Namespace) -> int:
             for s in seeds:
                 for m in methods:
                     jobs.append((str(f), n, s, m, args.particles, str(args.priors) if args.priors else None))
-    results = map_jobs(_eval_one, jobs, workers=args.jobs, ray=args.ray, desc="eval", unit="trial")
+    args.out.mkdir(parents=True, exist_ok=True)
+    partial = args.out / "trials.partial.jsonl"
+    kept = {}
+    if args.resume and partial.is_file():
+        for line in partial.read_text().splitlines():
+            try:
+                r = json.loads(line)
+                kept[_job_key(r["file"], r["variant"], r["seed"], r["method"])] = r
+            except (json.JSONDecodeError, KeyError):
+                continue  # a line cut short by the interruption
+    elif partial.exists():
+        partial.unlink()
+    todo = [j for j in jobs if _job_key(*j[:4]) not in kept]
+    if kept:
+        print(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} trials already in {partial}", file=sys.stderr)
+    with open(partial, "a") as log:
+        def record(_, result):  # each finished trial survives an interruption
+            log.write(json.dumps(result) + "\n")
+            log.flush()
+
+        fresh = map_jobs(_eval_one, todo, workers=args.jobs, ray=args.ray, desc="eval", unit="trial",
+                         on_result=record)
+    done = {_job_key(*j[:4]): r for j, r in zip(todo, fresh)} | kept
+    results = [done[_job_key(*j[:4])] for j in jobs]
     paths = write_report(results, args.out)
+    partial.unlink()
     print(Path(paths["table"]).read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
