@@ -130,3 +130,25 @@ def test_distance_field_distances():
     f = DistanceField.from_points(pts, 0.01, margin=0.2)
     d = f(np.array([[0.1, 0.0, 0.0], [0.0, 0.05, 0.0], [5.0, 0.0, 0.0]]))
     assert abs(d[0] - 0.095) < 0.011 and abs(d[1] - 0.045) < 0.011 and d[2] >= 0.2
+
+
+def test_a_placed_object_is_a_later_segment_s_target_where_it_was_placed():
+    """PrepareTable: bowl onto the plate, then box into the bowl, which is on the plate by then."""
+    rng = np.random.default_rng(0)
+    M, H = 3, 4
+
+    def rel(shift):
+        X = np.tile(np.eye(4), (M, H, 1, 1))
+        X[..., :3, 3] = shift + 0.01 * rng.standard_normal((M, 1, 3))
+        return X
+
+    X_WO = {k: RigidTransform([x, 0.0, 0.0]).GetAsMatrix4() for k, x in (("bowl", 0.3), ("plate", 0.6), ("box", 0.0))}
+    segs = [Segment("grasp_bowl", "agent_object", "bowl", rel(np.array([0.0, 0.0, 0.1]))),
+            Segment("bowl_on_plate", "object_object", "bowl", rel(np.array([0.0, 0.0, 0.02])), "plate"),
+            Segment("grasp_box", "agent_object", "box", rel(np.array([0.0, 0.0, 0.1]))),
+            Segment("box_in_bowl", "object_object", "box", rel(np.array([0.0, 0.0, 0.05])), "bowl")]
+    targets, _ = segment_targets(segs, X_WO)
+    X_W_bowl_placed = X_WO["plate"] @ segs[1].X_rel[:, -1]  # (M,4,4), per particle
+    expected = X_W_bowl_placed[:, None] @ segs[3].X_rel @ segs[2].X_rel[:, -1][:, None]
+    assert np.allclose(targets[3], expected)
+    assert np.abs(targets[3][..., 0, 3] - 0.6).max() < 0.05  # over the plate, not the bowl's first place (0.3)

@@ -58,6 +58,9 @@ class FingerGeometry:
     palm_lo, palm_hi: the palm's box (fingers excluded). finger_x: half extent of a finger along x;
     finger_thickness: along y, outwards from the pad face at y = ±width/2; finger_z: (lo, hi) along z.
     pad_x: half extent of the contact pad along x; pad_z: (lo, hi) of the pad along z.
+    palm_capsule: where the palm's collision geometry is a capsule along y (the Franka hand's cylinder with
+    its two end spheres), (half length of its axis, radius, z of its axis) in E, which
+    :meth:`Hand.palm_contains` tests exactly instead of the (corner-conservative) box; None: the box.
     """
 
     palm_lo: tuple[float, float, float]
@@ -67,6 +70,7 @@ class FingerGeometry:
     finger_z: tuple[float, float]
     pad_x: float
     pad_z: tuple[float, float]
+    palm_capsule: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -155,6 +159,27 @@ class Hand(ABC):
         left = [(-g.finger_x, w2, g.finger_z[0]), (g.finger_x, w2 + g.finger_thickness, g.finger_z[1])]
         right = [(-g.finger_x, -w2 - g.finger_thickness, g.finger_z[0]), (g.finger_x, -w2, g.finger_z[1])]
         return np.array([[g.palm_lo, g.palm_hi], left, right], float)
+
+    def palm_contains(self, points_E: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(...,) bool: which points (..., 3) in E lie inside the palm's collision geometry grown by
+        ``margin`` (its capsule where :attr:`FingerGeometry.palm_capsule` is given, else its box)."""
+        g = self.geometry
+        P = np.asarray(points_E, float)
+        if g.palm_capsule is not None:
+            half, radius, zc = g.palm_capsule
+            dy = np.maximum(np.abs(P[..., 1]) - half, 0.0)
+            return P[..., 0] ** 2 + (P[..., 2] - zc) ** 2 + dy ** 2 < (radius + margin) ** 2
+        lo, hi = np.asarray(g.palm_lo) - margin, np.asarray(g.palm_hi) + margin
+        return np.all((P > lo) & (P < hi), axis=-1)
+
+    def fingers_contain(self, points_E: np.ndarray, width: float, margin: float = 0.0) -> np.ndarray:
+        """(...,) bool: which points (..., 3) in E lie inside either finger's box (:meth:`clearance_boxes`)
+        at opening ``width``, grown by ``margin``; the space between the pad faces is not inside."""
+        P = np.asarray(points_E, float)
+        inside = np.zeros(P.shape[:-1], bool)
+        for lo, hi in self.clearance_boxes(width)[1:]:
+            inside |= np.all((P > lo - margin) & (P < hi + margin), axis=-1)
+        return inside
 
     def closing_region(self, width: float) -> np.ndarray:
         """(2, 3) box between the pads at opening ``width``: where the object must be to be squeezed."""
@@ -327,6 +352,9 @@ class PandaHand(Hand):
         finger_z=(0.0584 - TCP_OFFSET, 0.0584 + 0.06 - TCP_OFFSET),
         pad_x=0.00875,
         pad_z=(0.0584 + 0.04525 - 0.00925 - TCP_OFFSET, 0.0584 + 0.04525 + 0.00925 - TCP_OFFSET),
+        # panda_hand_collision0..2: a cylinder r 5 cm, 15 cm long along y, and spheres r 5 cm at its ends,
+        # about the axis 3 cm along the hand's z (its face towards the fingers 2.3 cm behind the TCP).
+        palm_capsule=(0.075, 0.05, 0.03 - TCP_OFFSET),
     )
 
     @property

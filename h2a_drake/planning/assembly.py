@@ -94,23 +94,32 @@ def _as_h(X) -> np.ndarray:
 
 
 def segment_targets(segments: list[Segment], X_WO: dict) -> tuple[list[np.ndarray], dict]:
-    """The TCP targets X_WE (M,H,4,4) of every segment, and the grasps used (tool -> (M,4,4))."""
+    """The TCP targets X_WE (M,H,4,4) of every segment, and the grasps used (tool -> (M,4,4)).
+
+    An object an object–object segment moves stays where the segment leaves it: a later segment on it (as
+    tool or target) uses that pose, X_WA = X_WB · X_BA(H), per particle (PrepareTable's box goes into the
+    bowl where the bowl was placed on the plate, not where perception saw it)."""
     grasps: dict = {}
+    poses = {k: _as_h(v) for k, v in X_WO.items()}  # (4,4), or (M,4,4) once moved
     out = []
+
+    def per_particle(X):  # broadcastable against (M,H,4,4)
+        return X[None, None] if X.ndim == 2 else X[:, None]
+
     for seg in segments:
-        if seg.tool not in X_WO:
+        if seg.tool not in poses:
             raise H2AError(f"segment {seg.name!r}: no pose for object {seg.tool!r} (have {sorted(X_WO)})")
         if seg.kind == AGENT_OBJECT:
-            X_WA = _as_h(X_WO[seg.tool])
-            X = X_WA[None, None] @ seg.X_rel
+            X = per_particle(poses[seg.tool]) @ seg.X_rel
             grasps[seg.tool] = seg.X_rel[:, -1]
         else:
-            if seg.target not in X_WO:
+            if seg.target not in poses:
                 raise H2AError(f"segment {seg.name!r}: no pose for target {seg.target!r} (have {sorted(X_WO)})")
             if seg.tool not in grasps:
                 raise H2AError(f"segment {seg.name!r}: no preceding agent-object segment grasps {seg.tool!r}")
-            X_WB = _as_h(X_WO[seg.target])
-            X = X_WB[None, None] @ seg.X_rel @ grasps[seg.tool][:, None]
+            X_WB = per_particle(poses[seg.target])
+            X = X_WB @ seg.X_rel @ grasps[seg.tool][:, None]
+            poses[seg.tool] = (X_WB @ seg.X_rel[:, -1:])[:, 0]
         out.append(X)
     return out, grasps
 

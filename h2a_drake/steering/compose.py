@@ -15,6 +15,7 @@ re-expressed in the tool's cloud frame before Γ: X_AcE = X_AcA · X_AE.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import time
 
 import numpy as np
@@ -124,25 +125,141 @@ class CompositionProblem:
 
 @dc.dataclass
 class GraspTermParams:
-    """The grasp term of S: is there object between the fingers where they close?
+    """The grasp term of S: would the hand's pads squeeze the tool stably, and reach it without hitting it?
 
-    The Panda's pads are about 1.8 × 1.9 cm at the TCP; the fingers close along E's y. A grasp (the last
-    pose of an agent–object segment, as assembled) "misses" when no point of the tool's cloud lies in the
-    slab the pads sweep: |x_E| < ``half_x``, |z_E| < ``half_z``, |y_E| < ``half_open``.
+    It is judged on the tool's observed cloud, in the TCP frame E of each pose of the agent–object segment as
+    assembled (the approach; the last pose is the grasp), with the geometry of the hand ``hand``
+    (:class:`~h2a_drake.grasping.hands.Hand`: its pads, its finger boxes and its palm; the fingers close along
+    y_E from ``open_width``):
+
+    - hold: each pad has object points in its patch (|x_E| < pad_x, z_E within the pad, between the open
+      pad faces), on both sides, so that both pads squeeze it (the term halves with every
+      ``points_for_hold`` points on the emptier side);
+    - contact: where each finger first touches the object as it closes: the outermost point of its
+      footprint (|x_E| < finger_x, the pad's z range). The outermost point of every ``envelope_cell``
+      (x_E, z_E) cell within ``contact_band`` of it (out to ``fit_margin`` beside the finger) gives the
+      object's profile s·y_E there, fitted by a parabola in x_E (and a line in z_E). A curved surface
+      (curvature beyond ``curved_lo`` … ``curved_hi``: a cup's or a mug's wall, a box's edge) held across
+      its body (the pads' first contacts more than ``across_lo`` … ``across_hi`` apart, not a thin wall
+      pinched) must have its apex, the line the pad settles on, within ``apex_ok`` … ``apex_bad`` of the
+      pad's half width from its centre (a pad off a cylinder's apex touches it with one edge only, and the
+      squeeze works the object out sideways). Where the pad touches, the surface must face it within the
+      friction cone: slope |∇ s·y| under ``slope_ok`` … ``slope_bad`` (a pad on a box's face at 45°
+      squeezes the box out);
+    - blocked: object points inside the palm (its exact capsule for the Franka hand: its face is 2.3 cm
+      behind the TCP) or the open fingers at any pose of the approach: the hand would push the object, or
+      hit a rim, before closing.
     """
 
     weight: float = 1.0
-    half_x: float = 0.009
-    half_z: float = 0.009
-    half_open: float = 0.038
-    points_for_hold: float = 4.0  # the term halves with every this many points in the slab
-    approach: float = 0.09  # m the fingers travel along +z_E to the grasp (τ^e starts 8 cm back)
-    finger_thickness: float = 0.016
-    palm_offset: float = 0.046  # the palm's face behind the TCP, m
+    hand: str = "panda"
+    open_width: float | None = None  # m; None: the hand's max_width
+    points_for_hold: float = 4.0
+    contact_band: float = 0.003  # m: profile points within this of the first contact
+    fit_margin: float = 0.005  # m beyond the finger's sides where the profile is fitted too
+    envelope_cell: float = 0.003  # m: the profile keeps the outermost point of each cell (x_E, z_E)
+    min_contact_points: int = 5  # fewer in the band: the profile is not fitted (no contact penalty)
+    curved_lo: float = 6.0  # 1/m: profile curvature -2c (a cylinder of radius r: 1/r) ramps the apex test in
+    curved_hi: float = 12.0
+    across_lo: float = 0.015  # m: contact widths from thin-wall pinches (no apex test) to whole objects
+    across_hi: float = 0.025
+    apex_ok: float = 0.6  # fraction of pad_x
+    apex_bad: float = 1.15
+    slope_ok: float = 0.35  # tan of the surface's angle to the pad at the contact (μ = 0.5: 0.5)
+    slope_bad: float = 0.7
+
+
+@functools.lru_cache(maxsize=8)
+def _grasp_hand(name: str):
+    from h2a_drake.grasping.hands import get_hand
+
+    return get_hand(name)
+
+
+def _ramp(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return np.clip((v - lo) / (hi - lo), 0.0, 1.0)
+
+
+def grasp_contact_sides(P_E: np.ndarray, hand, open_width: float, params: GraspTermParams) -> dict:
+    """The hold and contact parts of :class:`GraspTermParams` per pad, for tool points P_E (M,N,3) in E at
+    the grasp: ``{+1 | -1: {"n_pad", "apex", "slope", "curvature", "fitted", "off"}}`` of (M,) arrays (the
+    left pad at +y_E, the right one at −y_E; apex and slope where the fitted profile says the pad touches,
+    off in [0, 1] the contact's penalty)."""
+    g = hand.geometry
+    x, y, z = P_E[..., 0], P_E[..., 1], P_E[..., 2]
+    half_open = 0.5 * open_width
+    in_z = (z > g.pad_z[0]) & (z < g.pad_z[1])
+    half_z = 0.5 * (g.pad_z[1] - g.pad_z[0])
+    u = x / g.finger_x  # scaled for the fit's conditioning
+    v = (z - 0.5 * (g.pad_z[0] + g.pad_z[1])) / half_z
+    phi = np.stack([np.ones_like(u), u, u * u, v, u * v], axis=-1)  # (M,N,5)
+    n_x = int(np.ceil(2.0 * (g.finger_x + params.fit_margin) / params.envelope_cell))
+    n_z = int(np.ceil((g.pad_z[1] - g.pad_z[0]) / params.envelope_cell))
+    # The outermost point of each finger's footprint: where its pad touches first; their distance is the
+    # width the hand closes to (a thin wall pinched: a few mm; a whole mug: its diameter).
+    first = {}
+    for side in (1, -1):
+        sy = side * y
+        foot = in_z & (sy > 0.0) & (sy < half_open) & (np.abs(x) < g.finger_x)
+        first[side] = np.where(foot, sy, -np.inf).max(axis=1)  # (M,)
+    # A pinched thin wall is squeezed at one place from both sides; only an object held across its body
+    # must be held on its apex.
+    across = _ramp(first[1] + first[-1], params.across_lo, params.across_hi)
+    out = {}
+    for side in (1, -1):
+        sy = side * y
+        between = in_z & (sy > 0.0) & (sy < half_open)
+        n_pad = (between & (np.abs(x) < g.pad_x)).sum(axis=1)
+        first_side = first[side]
+        # The profile: the outermost point of every (x, z) cell (an upper envelope: not the inner wall of a
+        # mug seen through its opening, a voxel or two further in), fitted a little beyond the finger so that
+        # an apex near its edge is seen whole.
+        reach = g.finger_x + params.fit_margin
+        window = between & (np.abs(x) < reach)
+        cell = (np.clip(((x + reach) / params.envelope_cell).astype(int), 0, n_x - 1) * n_z
+                + np.clip(((z - g.pad_z[0]) / params.envelope_cell).astype(int), 0, n_z - 1))
+        envelope = np.full((P_E.shape[0], n_x * n_z), -np.inf)
+        m_idx, n_idx = np.nonzero(window)
+        np.maximum.at(envelope, (m_idx, cell[m_idx, n_idx]), sy[m_idx, n_idx])
+        outer = window & (sy >= np.take_along_axis(envelope, cell, axis=1))
+        w = (outer & (sy > first_side[:, None] - params.contact_band)).astype(float)
+        # s·y ≈ a + b x + c x² + e z + f x z (z from the pad's centre): the z terms take up a pad tilted
+        # against the surface along z_E and an apex line slanted across the pad (a hand pitched against a
+        # cylinder's axis), so that b, c give the apex at the pad's centre height.
+        A = np.einsum("mn,mni,mnj->mij", w, phi, phi) + 1e-9 * np.eye(5)
+        coef = np.linalg.solve(A, np.einsum("mn,mni->mi", w * sy, phi)[..., None])[..., 0]
+        b, c, e = coef[:, 1] / g.finger_x, coef[:, 2] / g.finger_x ** 2, coef[:, 3] / half_z
+        count = A[:, 0, 0]
+        mean_u = A[:, 0, 1] / np.maximum(count, 1.0)
+        fitted = (count >= params.min_contact_points) & (A[:, 1, 1] / np.maximum(count, 1.0) - mean_u ** 2 > 0.05)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            apex = np.where(c < 0.0, -b / (2.0 * c), np.inf)
+        off_apex = across * _ramp(-2.0 * c, params.curved_lo, params.curved_hi) * \
+            _ramp(np.abs(apex) / g.pad_x, params.apex_ok, params.apex_bad)
+        # The pad's first contact: the fitted profile's highest point on the pad.
+        x_c = np.where(c < 0.0, np.clip(np.nan_to_num(apex, posinf=g.pad_x), -g.pad_x, g.pad_x),
+                       np.sign(b) * g.pad_x)
+        slope = np.hypot(b + 2.0 * c * x_c, e)
+        off = np.where(fitted, np.maximum(off_apex, _ramp(slope, params.slope_ok, params.slope_bad)), 0.0)
+        out[side] = {"n_pad": n_pad, "apex": apex, "slope": slope, "curvature": -2.0 * c, "fitted": fitted,
+                     "off": off}
+    return out
+
+
+def grasp_contact_quality(P_E: np.ndarray, hand, open_width: float, params: GraspTermParams) -> np.ndarray:
+    """(M,) in [0, 1] for tool points P_E (M,N,3) in E at the grasp: 1 when both pads squeeze the object on
+    centred, friction-cone contacts, → 0 when a pad closes on nothing, beside an apex or on a slanted face."""
+    quality = np.ones(P_E.shape[0])
+    for side in grasp_contact_sides(P_E, hand, open_width, params).values():
+        quality = np.minimum(quality, (1.0 - 0.5 ** (side["n_pad"] / params.points_for_hold)) * (1.0 - side["off"]))
+    return quality
 
 
 def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams) -> np.ndarray:
-    """(M,) in [0, 1]: 1 when the fingers would close on nothing, → 0 with object points between them."""
+    """(M,) in [0, 1]: 1 when the hand would close on nothing, off the object's apex, or hit it on the way,
+    → 0 for a centred squeeze reached cleanly (see :class:`GraspTermParams`)."""
+    hand = _grasp_hand(params.hand)
+    open_width = hand.max_width if params.open_width is None else float(params.open_width)
     M = assembly.num_particles
     miss = np.zeros(M)
     n = 0
@@ -152,24 +269,16 @@ def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams)
         P = np.asarray(object_clouds[seg.tool], float)
         if not len(P):
             continue
-        # The achieved TCP pose at the grasp would be better; the target differs from it by the IK residual,
-        # which S already penalises.
-        X_WE = X[:, -1]  # (M,4,4)
-        R, p = X_WE[:, :3, :3], X_WE[:, :3, 3]
-        P_E = np.einsum("mji,mnj->mni", R, P[None] - p[:, None])  # (M,N,3)
-        slab = (np.abs(P_E[..., 0]) < params.half_x) & (np.abs(P_E[..., 2]) < params.half_z)
-        # Object on both sides of the closing centre: both pads squeeze it (not one pushing it away).
-        left = (slab & (P_E[..., 1] > 0) & (P_E[..., 1] < params.half_open)).sum(axis=1)
-        right = (slab & (P_E[..., 1] < 0) & (P_E[..., 1] > -params.half_open)).sum(axis=1)
-        hold = 0.5 ** (np.minimum(left, right) / params.points_for_hold)
-        # Object points in the volume the open fingers sweep on the approach along +z_E, or in the palm at
-        # the grasp: the hand would push the object before closing.
-        ay = np.abs(P_E[..., 1])
-        swept = ((np.abs(P_E[..., 0]) < params.half_x + 0.002) & (P_E[..., 2] > -params.approach) & (P_E[..., 2] < 0.012)
-                 & (ay > params.half_open - 0.002) & (ay < params.half_open + params.finger_thickness))
-        palm = ((np.abs(P_E[..., 0]) < 0.03) & (ay < 0.1) & (P_E[..., 2] < -params.palm_offset)
-                & (P_E[..., 2] > -params.palm_offset - 0.03))
-        blocked = 1.0 - 0.5 ** ((swept | palm).sum(axis=1) / params.points_for_hold)
+        # The achieved TCP poses would be better; the targets differ from them by the IK residual, which S
+        # already penalises.
+        # The approach: every other pose of the segment (≤ 1 cm apart), and the grasp itself.
+        H = X.shape[1]
+        X = X[:, sorted(set(range(H - 1, -1, -2)))]
+        R, p = X[..., :3, :3], X[..., :3, 3]  # (M,H',3,3), (M,H',3)
+        P_E = np.matmul(P, R) - np.matmul(p[:, :, None], R)  # (M,H',N,3): R^T (P − p) as rows
+        hold = 1.0 - grasp_contact_quality(P_E[:, -1], hand, open_width, params)
+        inside = hand.palm_contains(P_E) | hand.fingers_contain(P_E, open_width)
+        blocked = 1.0 - 0.5 ** (inside.any(axis=1).sum(axis=1) / params.points_for_hold)
         miss += np.maximum(hold, blocked)
         n += 1
     return miss / max(n, 1)

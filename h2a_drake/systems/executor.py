@@ -37,13 +37,25 @@ class ExecutorStatus:
     done: bool
 
 
+def hand_ramp(width_from: float, width_to: float, elapsed: float, duration: float) -> float:
+    """The width command ``elapsed`` s into a hand segment of ``duration`` s: linear from ``width_from`` to
+    ``width_to``, held there from the segment's end (a segment of zero duration steps at once)."""
+    if duration <= 0.0:
+        return float(width_to)
+    s = float(np.clip(elapsed / duration, 0.0, 1.0))
+    return float(width_from + s * (width_to - width_from))
+
+
 class Executor(LeafSystem):
     """Sequences an :class:`ExecutionPlan` and streams it through ruckig (single-target, jerk-limited).
 
     Each control period the reference is the active arm segment sampled one period ahead (position and
     velocity); ruckig moves the commanded state toward it within the velocity, acceleration and jerk limits,
-    so the command is smooth even where the plan is not. Hand segments command the width and hold the arm.
-    Before a plan arrives it holds the measured position.
+    so the command is smooth even where the plan is not. Hand segments hold the arm and move the width
+    command linearly from the width before the segment to the segment's width over its duration (a zero-length
+    segment steps it). A step would make the fingers' PD controllers (driven with the command's discrete
+    derivative) shut at metres per second, and in the 2 ms contact step they pass into the object they should
+    close on instead of squeezing it from outside. Before a plan arrives it holds the measured position.
 
     .. pydrake_system::
 
@@ -64,8 +76,9 @@ class Executor(LeafSystem):
         self._n = n
         self._plan_port = self.DeclareAbstractInputPort("plan", AbstractValue.Make(ExecutionPlan([])))
         self._state_port = self.DeclareVectorInputPort("arm.state_estimated", 2 * n)
-        # Discrete state: q(n), v(n), a(n), width, segment index, segment start time, initialised flag.
-        self._x = self.DeclareDiscreteState(3 * n + 4)
+        # Discrete state: q(n), v(n), a(n), width command, segment index, segment start time, initialised flag,
+        # and the width held before the current segment (where a hand segment's ramp starts).
+        self._x = self.DeclareDiscreteState(3 * n + 5)
         limits = []
         for given, panda in ((params.max_velocity, PANDA_MAX_VELOCITY), (params.max_acceleration, PANDA_MAX_ACCELERATION),
                              (params.max_jerk, PANDA_MAX_JERK)):
@@ -88,27 +101,29 @@ class Executor(LeafSystem):
         n = self._n
         return x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n], int(x[3 * n + 1]), x[3 * n + 2], x[3 * n + 3] > 0.5
 
-    def _pack(self, q, v, a, width, index, t0, init):
-        return np.concatenate([q, v, a, [width, index, t0, 1.0 if init else 0.0]])
+    def _pack(self, q, v, a, width, index, t0, init, width_held):
+        return np.concatenate([q, v, a, [width, index, t0, 1.0 if init else 0.0, width_held]])
 
     def _Update(self, context, discrete_state):
         from ruckig import InputParameter, OutputParameter, Ruckig
 
         x = context.get_discrete_state(self._x).get_value()
         q, v, a, width, index, t0, init = self._unpack(x)
+        held = x[3 * self._n + 4]
         t = context.get_time()
         if not init:
             q = self._state_port.Eval(context)[: self._n].copy()
             v = np.zeros(self._n)
             a = np.zeros(self._n)
             width, index, t0 = self._open, 0, t
+            held = width
         plan: ExecutionPlan = self._plan_port.Eval(context)
         target_q, target_v = q, np.zeros(self._n)
         segments = plan.segments
         # Advance through finished segments (a zero-length segment passes at once).
         while index < len(segments) and t - t0 >= segments[index].duration - 1e-9:
             if segments[index].kind == "hand":
-                width = float(segments[index].width)
+                width = held = float(segments[index].width)
             t0 += segments[index].duration
             index += 1
         if index < len(segments):
@@ -118,7 +133,7 @@ class Executor(LeafSystem):
                 target_q = seg.q_traj.value(s).ravel()
                 target_v = seg.q_traj.EvalDerivative(s, 1).ravel() if s < seg.q_traj.end_time() else np.zeros(self._n)
             elif seg.kind == "hand":
-                width = float(seg.width)
+                width = hand_ramp(held, float(seg.width), t - t0 + self._params.period, seg.duration)
         elif segments:
             last_q = plan.q_end()
             if last_q is not None:
@@ -136,7 +151,8 @@ class Executor(LeafSystem):
             q_new, v_new, a_new = q, np.zeros(self._n), np.zeros(self._n)
         else:
             q_new, v_new, a_new = map(np.asarray, (out.new_position, out.new_velocity, out.new_acceleration))
-        discrete_state.get_mutable_vector(self._x).SetFromVector(self._pack(q_new, v_new, a_new, width, index, t0, True))
+        discrete_state.get_mutable_vector(self._x).SetFromVector(
+            self._pack(q_new, v_new, a_new, width, index, t0, True, held))
 
     def _CalcPosition(self, context, output: BasicVector):
         x = context.get_discrete_state(self._x).get_value()

@@ -140,9 +140,14 @@ class Steering(LeafSystem):
         scene = _cloud_points(self._scene.Eval(context))
         objects = {k: _cloud_points(v) for k, v in self._objects.Eval(context).items()}
         q = np.asarray(self._state.Eval(context))[:self._dof]
+        from h2a_drake.robots.kinds import hand_of
+        from h2a_drake.steering.compose import GraspTermParams
+
+        # The grasp term judges the robot's own hand, opened as wide as the executor opens it.
+        grasp = GraspTermParams(hand=hand_of(self._params.robot), open_width=self._params.open_width)
         problem = CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
                                      q, self._kin, self._spheres, SceneClearance(scene, objects),
-                                     object_clouds=objects)
+                                     object_clouds=objects, grasp=grasp)
         history = None
         if self._meshcat is not None:
             from h2a_drake.views import ParticleHistory

@@ -72,3 +72,31 @@ def test_plan_segment_validation():
         PlanSegment("x", "hand", 1.0)
     with pytest.raises(ValueError):
         PlanSegment("x", "fly", 1.0)
+
+
+def test_hand_command_ramps_over_the_hand_segment():
+    """A step in the width command shut the fingers at metres per second: in the 2 ms contact step they passed
+    into the mug instead of squeezing it (HangMugTree S1 seed 0, never_grasped). The command moves linearly."""
+    q0 = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    plan = ExecutionPlan([
+        PlanSegment("close_hand", "hand", 0.8, width=-0.03),
+        PlanSegment("wait", "wait", 0.2),
+        PlanSegment("open_hand", "hand", 0.0, width=0.08),  # zero length: steps at once
+    ])
+    dut = Executor(ExecutorParams())
+    ctx = dut.CreateDefaultContext()
+    dut.GetInputPort("plan").FixValue(ctx, plan)
+    dut.GetInputPort("arm.state_estimated").FixValue(ctx, np.concatenate([q0, np.zeros(7)]))
+    sim = Simulator(dut, ctx)
+    ctx = sim.get_context()
+    sim.Initialize()
+    widths = []
+    for t in np.arange(0.0, 1.1, 0.01):
+        sim.AdvanceTo(t)
+        widths.append(dut.GetOutputPort("hand.command").Eval(ctx)[0])
+    widths = np.array(widths)
+    rate = (0.08 + 0.03) / 0.8 * 0.01  # per period
+    assert np.max(np.abs(np.diff(widths[:90]))) < rate + 1e-9
+    assert widths[40] == pytest.approx(0.08 + 0.5 * (-0.03 - 0.08), abs=2 * rate)
+    assert widths[85] == pytest.approx(-0.03)
+    assert widths[-1] == pytest.approx(0.08)
