@@ -3,6 +3,9 @@
 #   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --out data/demos/pour_in_bowl
 #   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --seed 12 --out data/demos/pour_in_bowl
 #   h2a dataset build data/demos/pour_in_bowl --out data/priors/pour_in_bowl_pour --jobs 2
+# 8000 steps, not 3000: the held-out loss is lowest near 3000 (0.12; 0.19 at 8000), but at 3000 the samples'
+# final tilt spread over 66-112 deg (10th-90th percentile) against the data's 87-117 (low tilts do not pour);
+# at 8000 they sit at 96-121 against the data's 91-123 (session 3, with the contrast-normalised tracker).
 data: data/priors/pour_in_bowl_pour
 out: models/priors/pour_in_bowl_pour
 prior:
@@ -16,7 +19,7 @@ prior:
 augment: {rotation: yaw, target_rotation: shared, yaw_range_deg: 180.0, translation_std: 0.0}
 train:
   batch_size: 64
-  steps: 3000
+  steps: 8000
   lr: 1.0e-3
   lr_warmup_steps: 100
   ema_decay: 0.999
