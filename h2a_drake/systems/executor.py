@@ -105,7 +105,7 @@ class Executor(LeafSystem):
         return np.concatenate([q, v, a, [width, index, t0, 1.0 if init else 0.0, width_held]])
 
     def _Update(self, context, discrete_state):
-        from ruckig import InputParameter, OutputParameter, Ruckig
+        from ruckig import InputParameter, OutputParameter, Ruckig, RuckigError
 
         x = context.get_discrete_state(self._x).get_value()
         q, v, a, width, index, t0, init = self._unpack(x)
@@ -138,6 +138,10 @@ class Executor(LeafSystem):
             last_q = plan.q_end()
             if last_q is not None:
                 target_q = last_q
+        # Round-off motion (|v| ~ 1e-18, |a| ~ 1e-16 after settling on a target) makes ruckig's profile search
+        # fail ("error in step 2") with the target equal to the position: such values are zero.
+        v = np.where(np.abs(v) < 1e-12, 0.0, v)
+        a = np.where(np.abs(a) < 1e-9, 0.0, a)
         inp = InputParameter(self._n)
         inp.current_position, inp.current_velocity, inp.current_acceleration = list(q), list(v), list(a)
         inp.target_position, inp.target_velocity = list(target_q), list(np.clip(target_v, -self._vmax, self._vmax))
@@ -146,8 +150,11 @@ class Executor(LeafSystem):
         out = OutputParameter(self._n)
         # A fresh calculator each period: a reused Ruckig skips recomputation when its input repeats and
         # would then step a trajectory it never gave this OutputParameter. The state lives in the context.
-        result = Ruckig(self._n, self._params.period).update(inp, out)
-        if int(result) < 0:  # ruckig error (e.g. an unreachable target velocity): hold position
+        try:
+            result = int(Ruckig(self._n, self._params.period).update(inp, out))
+        except RuckigError:  # raised instead of returned by some inputs
+            result = -1
+        if result < 0:  # ruckig error (e.g. an unreachable target velocity): hold position
             q_new, v_new, a_new = q, np.zeros(self._n), np.zeros(self._n)
         else:
             q_new, v_new, a_new = map(np.asarray, (out.new_position, out.new_velocity, out.new_acceleration))

@@ -100,3 +100,24 @@ def test_hand_command_ramps_over_the_hand_segment():
     assert widths[40] == pytest.approx(0.08 + 0.5 * (-0.03 - 0.08), abs=2 * rate)
     assert widths[85] == pytest.approx(-0.03)
     assert widths[-1] == pytest.approx(0.08)
+
+
+def test_executor_settled_on_its_target_with_round_off_motion_keeps_stepping():
+    """A settled state with round-off velocity/acceleration (from an evaluation trial) made ruckig raise."""
+    q = np.array([-2.865534395287206, -0.9734069112823095, 2.191022201325439, -1.586581210921949,
+                  0.8263791580471999, 0.4478681144622566, 2.685668568936087])
+    v = np.array([0, 4.935505948818359e-19, 3.132867065681246e-18, -2.168404344971009e-19, 1.084202172485504e-19, 0,
+                  8.470329472543003e-22])
+    a = np.array([0, 1.110223024625157e-16, -2.220446049250313e-16, 0, 0, 0, 0])
+    target = q.copy()
+    target[1] = -0.9734069112823094  # one ulp away, as in the trial
+    plan = ExecutionPlan([ExecutionPlan.from_samples("hold", np.array([0.0, 1.0]), np.array([target, target]))])
+    dut = Executor(ExecutorParams())
+    ctx = dut.CreateDefaultContext()
+    dut.GetInputPort("plan").FixValue(ctx, plan)
+    dut.GetInputPort("arm.state_estimated").FixValue(ctx, np.concatenate([q, np.zeros(7)]))
+    # q, v, a, width, segment index, segment start, initialised, width held
+    ctx.SetDiscreteState(np.concatenate([q, v, a, [0.08, 0, 0.0, 1.0, 0.08]]))
+    sim = Simulator(dut, ctx)
+    sim.AdvanceTo(0.05)
+    np.testing.assert_allclose(dut.GetOutputPort("arm.position").Eval(sim.get_context()), target, atol=1e-12)
