@@ -8,7 +8,12 @@ The final trajectory is always verified by Drake's queries against the octree bo
 - per-object fields (:class:`SceneClearance`) so that the objects a phase touches on purpose (the tool in
   the hand, the target) can be left out per query without rebuilding anything;
 - :class:`RobotSpheres`: the robot's capsules, spheres and boxes as spheres attached to arm links, posed
-  in batch with :class:`~h2a_drake.planning.kinematics.BatchedKinematics`.
+  in batch with :class:`~h2a_drake.planning.kinematics.BatchedKinematics` (a large box as a grid of
+  spheres, :func:`box_spheres`).
+
+Outside its grid a field reads the distance to its points' bounding box (at least its margin), a lower
+bound of the true distance: a constant there would read a robot sphere larger than the margin (TIAGo's
+torso) as touching every object cloud it is far from.
 """
 
 from __future__ import annotations
@@ -28,7 +33,12 @@ class DistanceField:
     origin: np.ndarray  # (3,) world position of cell (0,0,0)'s corner
     resolution: float
     dist: np.ndarray  # (nx,ny,nz) distance from each cell centre to the nearest occupied cell centre, m
-    far: float  # value returned outside the grid
+    far: float  # the margin the grid extends beyond the points (the least value outside it, as built)
+    #: (2,3) bounding box of the points the field holds (None: no points; then ``far`` is read outside).
+    #: Outside the grid a query reads its distance to this box: a lower bound of the distance to the points
+    #: that grows with the distance, so that a sphere larger than ``far`` far from the cloud is not read as
+    #: touching it.
+    points_box: np.ndarray | None = None
 
     @classmethod
     def from_points(cls, points: np.ndarray, resolution: float = 0.02, margin: float = 0.3,
@@ -42,12 +52,15 @@ class DistanceField:
             lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
         shape = np.maximum(1, np.ceil((hi - lo) / resolution).astype(int))
         occ = np.zeros(shape, bool)
+        box = None
         if len(points):
             k = np.floor((points - lo) / resolution).astype(int)
             ok = np.all((k >= 0) & (k < shape), axis=1)
             occ[tuple(k[ok].T)] = True
+            if ok.any():
+                box = np.stack([points[ok].min(axis=0), points[ok].max(axis=0)])
         dist = distance_transform_edt(~occ, sampling=resolution) if occ.any() else np.full(shape, 1e3)
-        return cls(lo, float(resolution), dist, float(margin))
+        return cls(lo, float(resolution), dist, float(margin), box)
 
     def __call__(self, p: np.ndarray) -> np.ndarray:
         """(…,3) points -> (…,) distances to the cloud's cells (centre to centre, minus half a cell)."""
@@ -57,7 +70,13 @@ class DistanceField:
         inside = np.all((k >= 0) & (k < shape), axis=-1)
         kc = np.clip(k, 0, shape - 1)
         d = self.dist[kc[..., 0], kc[..., 1], kc[..., 2]] - 0.5 * self.resolution
-        return np.where(inside, d, np.maximum(d, self.far))
+        if self.points_box is None:
+            return np.where(inside, d, np.maximum(d, self.far))
+        # Outside: the larger of two lower bounds, the reading at p's projection onto the grid (the grid is
+        # convex: every point in it is at least as far from p as from that projection) and the distance to
+        # the points' box (at least ``far`` when the grid is that box grown by ``far``, as from_points builds).
+        gap = np.maximum(np.maximum(self.points_box[0] - p, p - self.points_box[1]), 0.0)
+        return np.where(inside, d, np.maximum(d, np.sqrt(np.einsum("...k,...k->...", gap, gap))))
 
 
 class SceneClearance:
@@ -94,7 +113,11 @@ class RobotSpheres:
         """Spheres of every robot primitive except those on ``skip_links``. Default: the Panda's links 0 and 1
         (they stand on the base and only turn about the vertical axis: their clearance to the table is the
         same for every particle); TIAGo's links 0..2 (the floor origin and the x, y slides, which carry no
-        geometry: its base_link rides on the yaw link 3 and moves, so it is kept)."""
+        geometry: its base_link rides on the yaw link 3 and moves, so it is kept).
+
+        A capsule is a row of spheres of its radius (thin ones, below :attr:`min_capsule_radius`, fewer and
+        larger); a box is one sphere when small, else a grid of them (:func:`box_spheres`). The union covers
+        the geometry, so no contact of the robot with the cloud is missed (up to the field's 2 cm cells)."""
         from h2a_drake.planning.collision_world import robot_primitives
 
         if skip_links is None:
@@ -114,19 +137,56 @@ class RobotSpheres:
             rs.append(r)
 
         for j, a, b, r in zip(prims.cap_body, prims.cap_a_B, prims.cap_b_B, prims.cap_r):
-            n = max(2, int(np.ceil(np.linalg.norm(b - a) / (0.5 * r))) + 1)
+            L = np.linalg.norm(b - a)
+            if r < cls.min_capsule_radius:
+                # A thin capsule (TIAGo's 5 mm antennas): spheres of min_capsule_radius spaced so that they
+                # cover it (a few, rather than one every 2.5 mm).
+                rho = cls.min_capsule_radius
+                n = max(2, int(np.ceil(L / (2.0 * np.sqrt(rho * rho - r * r)))) + 1)
+                r = rho
+            else:
+                n = max(2, int(np.ceil(L / (0.5 * r))) + 1)
             for s in np.linspace(0.0, 1.0, n):
                 add(j, a + s * (b - a), r)
         for j, p, r in zip(prims.sph_body, prims.sph_p_B, prims.sph_r):
             add(j, p, r)
         for j, X_BG, e in zip(prims.box_body, prims.box_X_B, prims.box_half):
-            add(j, X_BG.translation(), float(np.linalg.norm(e)))
+            for p_B, r in box_spheres(X_BG, e, cls.box_cell_half):
+                add(j, p_B, r)
         return cls(np.asarray(links), np.asarray(ps), np.asarray(rs))
+
+    #: Capsules thinner than this (m) are covered by spheres this large (the Panda has none: its thinnest,
+    #: the fingers, are 1.5 cm).
+    min_capsule_radius = 0.01
+    #: Boxes are covered by a grid of cells of at most about this half extent (m) along each axis, one
+    #: circumscribed sphere per cell (a box within it on every axis: one sphere, the Panda's finger pads).
+    box_cell_half = 0.06
 
     def centres(self, X_WL: np.ndarray) -> np.ndarray:
         """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W."""
         X = X_WL[:, self.link]  # (N,S,4,4)
         return np.einsum("nsij,sj->nsi", X[..., :3, :3], self.p_L) + X[..., :3, 3]
+
+
+def box_spheres(X_BG, half: np.ndarray, cell_half: float) -> list[tuple[np.ndarray, float]]:
+    """Spheres (centre in the body frame B, radius) covering a box (pose X_BG, half extents ``half``).
+
+    The box is cut into n_k = ceil(half_k / cell_half) equal cells along each of its axes and each cell gets
+    its circumscribed sphere, so the union covers the box and reaches at most |cell half extents| beyond
+    it; a box no larger than ``cell_half`` on any axis is one sphere, its own bounding sphere. (One bounding
+    sphere per box overstates a long box badly: TIAGo's 0.28 x 0.34 x 0.47 m torso lift box reads as a
+    0.32 m ball that touches a table 0.18 m in front of the box's face.)
+    """
+    half = np.asarray(half, float)
+    n = np.maximum(1, np.ceil(half / cell_half - 1e-9).astype(int))
+    if np.all(n == 1):
+        return [(X_BG.translation(), float(np.linalg.norm(half)))]
+    c = half / n
+    r = float(np.linalg.norm(c))
+    grids = [(-half[k] + c[k] * (2 * np.arange(n[k]) + 1)) for k in range(3)]
+    local = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, 3)
+    R, t = X_BG.rotation().matrix(), X_BG.translation()
+    return [(R @ q + t, r) for q in local]
 
 
 def batch_kinematics(world) -> BatchedKinematics:
