@@ -285,8 +285,11 @@ def test_interaction_end_cuts_a_retreat_after_a_held_pose():
 def test_tool_in_target_composes_frames():
     rng = np.random.default_rng(13)
     target = rng.normal(size=(50, 3)) + [1.0, 0, 0]
-    X_WB = object_frame_from_points(target)
-    np.testing.assert_allclose(X_WB[:3, 3], target.mean(0))
+    X_WB = object_frame_from_points(target)  # support: the centroid's x, y and the cloud's bottom
+    np.testing.assert_allclose(X_WB[:2, 3], target.mean(0)[:2])
+    assert X_WB[2, 3] == np.quantile(target[:, 2], 0.02) and X_WB[2, 3] < target[:, 2].mean() - 1.0
+    np.testing.assert_allclose(object_frame_from_points(target, "centroid")[:3, 3], target.mean(0))
+    np.testing.assert_allclose(X_WB[:3, :3], np.eye(3))
     X_WA0 = make_transforms(np.eye(3), np.array([0.2, 0.3, 0.4]))
     motion = make_transforms(*_rigid(rng, 5))
     X_BA = tool_in_target(motion, X_WA0, X_WB)

@@ -130,3 +130,21 @@ def test_cli_train_eval_and_bad_data(tmp_path, capsys):
     assert err.startswith("error: ") and "X_BA contains NaN" in err and err.count("\n") == 1
     assert main(["train", str(cfgf), "--set", "prior.unet.kernel_size=4"]) == 2
     assert "kernel_size must be odd" in capsys.readouterr().err
+
+
+def test_an_object_object_prior_records_its_frame_convention_and_another_is_refused(oo, tmp_path):
+    from h2a_drake.video.fitting import CLOUD_FRAME
+
+    train(cfg_for(oo, tmp_path / "run"), progress=False)
+    meta_file = tmp_path / "run" / "prior.json"
+    meta = json.loads(meta_file.read_text())
+    assert meta["cloud_frame"] == CLOUD_FRAME
+    load_prior(tmp_path / "run", kind="object_object")
+    for frame in ("centroid", None):  # another convention, or none recorded (priors from before it was)
+        if frame is None:
+            meta.pop("cloud_frame")
+        else:
+            meta["cloud_frame"] = frame
+        meta_file.write_text(json.dumps(meta))
+        with pytest.raises(H2AError, match="prior trained on 'centroid' object frames, this version uses 'support'"):
+            load_prior(tmp_path / "run", kind="object_object")

@@ -79,12 +79,13 @@ def load_state_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], w
 
 
 def save_prior(path: str | Path, prior, *, data_hash: str, data_label: str, step: int,
-               heldout_loss: float | None, command: str) -> tuple[Path, Path]:
+               heldout_loss: float | None, command: str, cloud_frame: str | None = None) -> tuple[Path, Path]:
     w, j = _pair(path)
     _save_tensors(w, prior.state_dict())
     write_json_atomic(j, {"format": PRIOR_FORMAT, "version": 1, "prior": prior.cfg.to_dict(), "data_hash": data_hash,
                           "data_label": data_label, "step": step, "heldout_loss": heldout_loss,
-                          "command": command, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                          "command": command, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                          **({"cloud_frame": cloud_frame} if cloud_frame else {})})
     return w, j
 
 
@@ -104,6 +105,13 @@ def load_prior(path: str | Path, *, kind: str | None = None, hand: str | None = 
         raise H2AError(f"{j}: a {cfg.kind} prior, expected {kind}")
     if hand is not None and cfg.hand != hand:
         raise H2AError(f"{j}: prior trained for hand {cfg.hand!r}, not {hand!r}")
+    if cfg.kind == "object_object":
+        from h2a_drake.video.fitting import CLOUD_FRAME
+
+        frame = meta.get("cloud_frame", "centroid")  # priors from before the convention was recorded
+        if frame != CLOUD_FRAME:
+            raise H2AError(f"{j}: prior trained on '{frame}' object frames, this version uses '{CLOUD_FRAME}' "
+                           "(rebuild its dataset and retrain it)")
     prior = TrajectoryPrior(cfg)
     load_state_into(prior, _read_tensors(w), str(w))
     prior.meta = meta

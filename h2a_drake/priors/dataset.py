@@ -61,6 +61,7 @@ class PriorDataset:
     label: str
     hash: str
     root: Path
+    cloud_frame: str | None = None  # object_object: the object-frame convention of P_A, P_B, X (None: unrecorded)
 
     def subset(self, split: str) -> np.ndarray:
         return np.flatnonzero(self.split == split)
@@ -181,14 +182,15 @@ def load_dataset(root: str | Path, num_points: int = 512, kind: str | None = Non
     return PriorDataset(
         kind=m["kind"], P_A=np.stack(PA).astype(np.float32), P_B=np.stack(PB).astype(np.float32) if PB else None,
         X=np.stack(X), width=np.stack(W) if W else None, split=split, files=[s["file"] for s in m["samples"]],
-        hand=m.get("hand"), label=str(m.get("label", "")), hash=dataset_hash(root), root=root)
+        hand=m.get("hand"), label=str(m.get("label", "")), hash=dataset_hash(root), root=root,
+        cloud_frame=m.get("cloud_frame"))
 
 
 # ----------------------------------------------------------------------------------------------- writing
 
 
 def write_dataset(root: str | Path, kind: str, samples: list[dict], splits: list[str], *, label: str,
-                  hand: str | None = None, meta: dict | None = None) -> Path:
+                  hand: str | None = None, meta: dict | None = None, cloud_frame: str | None = None) -> Path:
     """Writes samples (dicts of the npz arrays above) and the manifest (last, atomically)."""
     if kind not in KINDS:
         raise H2AError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
@@ -200,7 +202,8 @@ def write_dataset(root: str | Path, kind: str, samples: list[dict], splits: list
         save_npz_atomic(root / name, **s)
         entries.append({"file": name, "split": sp})
     write_json_atomic(root / "manifest.json", {"format": FORMAT, "version": 1, "kind": kind, "hand": hand,
-                                               "label": label, "samples": entries, "meta": meta or {}})
+                                               "label": label, "samples": entries, "meta": meta or {},
+                                               **({"cloud_frame": cloud_frame} if cloud_frame else {})})
     return root
 
 
@@ -390,6 +393,10 @@ def make_synthetic_dataset(root: str | Path, kind: str, n_train: int, n_heldout:
     rng = np.random.default_rng(seed)
     gen = synthetic_object_object if kind == "object_object" else synthetic_agent_object
     samples = [gen(rng, n_points) for _ in range(n_train + n_heldout)]
+    from h2a_drake.video.fitting import CLOUD_FRAME
+
+    # Synthetic object-object clouds are generated in frames of the project's convention.
     return write_dataset(root, kind, samples, ["train"] * n_train + ["heldout"] * n_heldout, label="synthetic",
+                         cloud_frame=CLOUD_FRAME if kind == "object_object" else None,
                          hand=hand if kind == "agent_object" else None,
                          meta={"generator": f"h2a_drake.priors.dataset.synthetic_{kind}", "seed": seed})

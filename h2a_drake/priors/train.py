@@ -203,7 +203,7 @@ def train(cfg: RunConfig, *, resume: bool = False, progress: bool = True, comman
         save_train_state(out, model=model, ema=ema.model, optimizer=optimizer, generator=g, step=step,
                          run_config=cfg.to_dict(), data_hash=ds.hash, history=history)
         save_prior(out / "prior", ema.model, data_hash=ds.hash, data_label=ds.label, step=step, heldout_loss=hl,
-                   command=command)
+                   command=command, cloud_frame=ds.cloud_frame)
 
     from tqdm import tqdm
 

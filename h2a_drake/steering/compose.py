@@ -6,8 +6,8 @@ observed object clouds and encoded once), Γ (:func:`h2a_drake.planning.assembly
 
 Frames. The agent–object prior's τ^e is X_AE in the object's *body* frame (its catalogue frame: bottom
 centre, +z up), as the simulated grasps were recorded. The object–object prior's X_BA(h) relates *cloud
-frames*: origin at the observed cloud's centroid, axes parallel to the world's (the convention of the
-video stage, :func:`h2a_drake.video.fitting.object_frame_from_points`). At test time both are known for each
+frames*: origin at the observed cloud's centroid in x, y and its bottom in z, axes parallel to the world's
+(the convention of the video stage, :func:`h2a_drake.video.fitting.object_frame_from_points`). At test time both are known for each
 object (the body pose from perception's model fit, the cloud frame from its points), so the grasp is
 re-expressed in the tool's cloud frame before Γ: X_AcE = X_AcA · X_AE.
 """
@@ -70,7 +70,7 @@ class CompositionProblem:
     phases: list[InteractionPhase]
     priors: list[BoundPrior]
     X_W_body: dict  # object -> (4,4) body-frame pose (perception's model fit)
-    X_W_cloud: dict  # object -> (4,4) cloud frame (centroid, world axes)
+    X_W_cloud: dict  # object -> (4,4) cloud frame (centroid x, y; bottom z; world axes: fitting.CLOUD_FRAME)
     q_start: np.ndarray  # (7,)
     kin: object  # BatchedKinematics
     spheres: object  # RobotSpheres

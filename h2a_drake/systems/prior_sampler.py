@@ -19,7 +19,7 @@ class PriorSet:
     phases: list  # InteractionPhase per prior
     priors: list  # BoundPrior per phase
     X_W_body: dict  # object -> (4,4) body pose from perception
-    X_W_cloud: dict  # object -> (4,4) cloud frame (centroid, world axes)
+    X_W_cloud: dict  # object -> (4,4) cloud frame (centroid x, y; bottom z; world axes: fitting.CLOUD_FRAME)
     ready: bool = False
 
 

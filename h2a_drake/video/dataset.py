@@ -96,8 +96,11 @@ def build_dataset(root: str | os.PathLike, out_dir: str | os.PathLike, jobs: int
     # The priors' dataset format (h2a_drake.priors.dataset): every `heldout_every`-th demo is held out.
     samples = [{"file": Path(r["file"]).name, "split": "heldout" if heldout_every and i % heldout_every == heldout_every - 1
                 else "train"} for i, r in enumerate(ok)]
+    from h2a_drake.video.fitting import CLOUD_FRAME
+
     manifest = {"format": "h2a-prior-dataset", "version": 1, "kind": "object_object", "hand": None,
                 "label": "synthetic-extracted" if synthetic else "extracted", "samples": samples,
+                "cloud_frame": CLOUD_FRAME,
                 "meta": {"dataset": "D_os: object-object trajectories (P_A, P_B, X_BA) extracted from RGB-D video",
                          "root": str(root), "synthetic": synthetic, "entries": ok, "failed": failed}}
     write_json_atomic(out_dir / "manifest.json", manifest)

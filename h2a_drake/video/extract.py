@@ -5,7 +5,7 @@ Pipeline (paper §3, appendix Alg. 1–2): segmentation of tool and target from 
 static and segmented on the first frame) -> LK tracks inside the tool mask
 (:mod:`~h2a_drake.video.tracking`) lifted to 3D and to the world with each frame's X_WC -> ``fit_tracks``
 (RANSAC + Kabsch per frame, temporal smoothing) -> target frame B and tool frame A from their own points
-(``object_frame_from_points``: centroid, world axes) -> X_BA(h) = X_WB^-1 X_W(h) X_WA0 -> trimmed to the
+(``object_frame_from_points``: centroid x, y, the cloud's bottom z, world axes) -> X_BA(h) = X_WB^-1 X_W(h) X_WA0 -> trimmed to the
 interaction (from the first frame whose tool origin is within the task's threshold of its final position;
 the final frame is the last one, or, with ``trim_end_still_s``, the end of the last held pose).
 
@@ -24,7 +24,7 @@ import numpy as np
 
 from h2a_drake.errors import H2AError
 from h2a_drake.io import save_npz_atomic
-from h2a_drake.video.fitting import FitParams, FitResult, fit_tracks, interaction_end, object_frame_from_points, \
+from h2a_drake.video.fitting import CLOUD_FRAME, FitParams, FitResult, fit_tracks, interaction_end, object_frame_from_points, \
     tool_in_target, trim_to_interaction
 from h2a_drake.video.geometry import apply_transforms, invert_transforms
 from h2a_drake.video.recording import Recording, open_recording
@@ -72,7 +72,7 @@ class Extraction:
         return dict(P_A=self.P_A, P_B=self.P_B, X_BA=self.X_BA, frames=self.frames, X_WA0=self.X_WA0, X_WB=self.X_WB,
                     X_BA_all=self.X_BA_all, X_W_raw=self.fit.X_W_raw, X_W_smooth=self.fit.X_W_smooth,
                     inliers=self.fit.inliers, points_W=self.points_W.astype(np.float32), visible=self.visible,
-                    trim_threshold_m=self.trim_threshold_m, trim_start=int(self.frames[0]),
+                    trim_threshold_m=self.trim_threshold_m, trim_start=int(self.frames[0]), cloud_frame=CLOUD_FRAME,
                     synthetic=str(self.metadata.get("synthetic", "")).lower() == "true",
                     task=str(self.metadata.get("task", "")), variant=str(self.metadata.get("variant", "")))
 

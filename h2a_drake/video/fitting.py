@@ -557,15 +557,33 @@ def fit_tracks(points: np.ndarray, visible: np.ndarray, X_WC: np.ndarray, params
 # ------------------------------------------------------------------------------ target frame and trimming
 
 
-def object_frame_from_points(points: np.ndarray) -> np.ndarray:
-    """Pose (4, 4) of an object frame from its points (N, 3) (NaN rows ignored): origin at the centroid,
-    axes parallel to the points' frame. This is the project-page convention for the tool frame A at
-    frame 0 (origin at the tool-cloud centroid, rotation ~ identity) and is used for the target B too."""
+#: The object-frame convention of the whole project (extraction, the priors' data, the prior sampler at test
+#: time): ``support``. Priors record the convention of their data, and loading one of another is an error.
+CLOUD_FRAME = "support"
+CLOUD_FRAMES = ("support", "centroid")
+SUPPORT_QUANTILE = 0.02  # the support height: this quantile of the points' heights (robust to a few strays)
+
+
+def object_frame_from_points(points: np.ndarray, origin: str = CLOUD_FRAME) -> np.ndarray:
+    """Pose (4, 4) of an object frame from its points (N, 3) (NaN rows ignored), axes parallel to the points'
+    frame (the world: z up). ``origin``:
+
+    - ``support`` (the project's convention): x, y of the centroid, z of the cloud's bottom (the
+      ``SUPPORT_QUANTILE`` height), where the object stands on the table. The height of a centroid depends on
+      how much of a tall object a camera sees: the mug tree's centroid sat 4 cm above its foot in the demo
+      videos (the base disc dominates their views and the top of the post is outside some) and 15 cm above it
+      in the robot's cameras, so a hang learned in one frame missed the branch by 5-7 cm in the other;
+    - ``centroid``: the project-page convention for the tool frame A at frame 0 (the paper's data)."""
     points = np.asarray(points, dtype=float)
-    ok = np.all(np.isfinite(points), axis=-1)
+    ok = np.all(np.isfinite(points), axis=-1) if points.ndim == 2 else np.zeros(0, bool)
     if points.ndim != 2 or points.shape[-1] != 3 or ok.sum() == 0:
         raise H2AError(f"object points must be (N, 3) with at least one finite point, got {points.shape}")
-    return make_transforms(np.eye(3), points[ok].mean(0))
+    if origin not in CLOUD_FRAMES:
+        raise H2AError(f"object frame origin must be one of {', '.join(CLOUD_FRAMES)}, got {origin!r}")
+    p = points[ok].mean(0)
+    if origin == "support":
+        p[2] = np.quantile(points[ok, 2], SUPPORT_QUANTILE)
+    return make_transforms(np.eye(3), p)
 
 
 def tool_in_target(X_W_motion: np.ndarray, X_WA0: np.ndarray, X_WB: np.ndarray) -> np.ndarray:
