@@ -48,7 +48,9 @@ def test_extraction_matches_ground_truth(demo, tmp_path):
     seg = dict(zip(gt["segment_names"].tolist(), gt["segment_starts"].tolist()))
     assert seg["hold"] <= ex.frames[-1] <= seg["retreat"] + 4 and len(ex.X_BA) == len(ex.frames)
     # the clouds are the objects: sizes of a cup and a bowl, centred in their frames
-    assert 0.04 < np.ptp(ex.P_A[:, 2]) < 0.12 and np.abs(ex.P_A.mean(0)).max() < 1e-6
+    # P_A in A: the cloud's centroid in x, y, its bottom (2% height quantile) at z = 0 (fitting.CLOUD_FRAME)
+    assert 0.04 < np.ptp(ex.P_A[:, 2]) < 0.12 and np.abs(ex.P_A[:, :2].mean(0)).max() < 1e-6
+    assert abs(np.quantile(ex.P_A[:, 2], 0.02)) < 1e-6
     assert 0.08 < np.ptp(ex.P_B[:, 0]) < 0.22
     # the target frame sits near the true bowl (its visible centroid is up and towards the camera)
     assert np.linalg.norm(ex.X_WB[:2, 3] - gt["X_WB"][:2, 3]) < 0.06

@@ -51,7 +51,8 @@ def test_prior_sampler_binds_each_phase_in_its_frames():
     sampler, ctx = _bound(clouds, poses)
     ps = sampler.GetOutputPort("prior_set").Eval(ctx)
     assert ps.ready and len(ps.priors) == 2 and ps.priors[0].num_steps == 20
-    np.testing.assert_allclose(ps.X_W_cloud["container"][:3, 3], clouds["container"].mean(0))
+    P = clouds["container"]  # cloud frame: the centroid's x, y, the cloud's bottom (fitting.CLOUD_FRAME)
+    np.testing.assert_allclose(ps.X_W_cloud["container"][:3, 3], [*P[:, :2].mean(0), np.quantile(P[:, 2], 0.02)])
     np.testing.assert_allclose(ps.X_W_body["bowl"], poses["bowl"].GetAsMatrix4())
     assert ps.priors[1].features.shape[0] == 1
 
