@@ -141,11 +141,7 @@ def MakeStation(scenario: Scenario, seed: int | None = None, *, meshcat: Meshcat
     _exclude_mount_collisions(plant, scene_graph, panda)
 
     # Default (initial) state of the trial.
-    for placement in scenario.objects:
-        if not placement.fixed:
-            body = plant.GetBodyByName("body", plant.GetModelInstanceByName(placement.name))
-            plant.SetDefaultFloatingBaseBodyPose(body, X_WO[placement.name])
-    task.set_extra_default_poses(plant, scenario, X_WO, seed)
+    _set_default_object_poses(plant, scenario, task, X_WO, seed)
     q0 = np.asarray(robot.q0, dtype=float)
     plant.SetDefaultPositions(panda.arm, q0)
     half = 0.5 * robot.hand_open_width
@@ -197,11 +193,7 @@ def _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeBetween(GeometrySet(floor), robot_geoms))
 
-    for placement in scenario.objects:
-        if not placement.fixed:
-            body = plant.GetBodyByName("body", plant.GetModelInstanceByName(placement.name))
-            plant.SetDefaultFloatingBaseBodyPose(body, X_WO[placement.name])
-    task.set_extra_default_poses(plant, scenario, X_WO, seed)
+    _set_default_object_poses(plant, scenario, task, X_WO, seed)
     q0 = np.asarray(robot.q0, dtype=float)
     plant.SetDefaultPositions(tiago.base, q0[:3])
     plant.SetDefaultPositions(tiago.torso, q0[3:4])
@@ -242,6 +234,15 @@ def _finish_tiago(builder, plant, scene_graph, scenario, seed, task, X_WO, tiago
     diagram.tiago = tiago
     diagram.robot = tiago
     return diagram
+
+
+def _set_default_object_poses(plant: MultibodyPlant, scenario: Scenario, task, X_WO: dict, seed) -> None:
+    """The trial's initial state of the objects: free bodies at their sampled poses, then the task's extras."""
+    for placement in scenario.objects:
+        if not placement.fixed:
+            body = plant.GetBodyByName("body", plant.GetModelInstanceByName(placement.name))
+            plant.SetDefaultFloatingBaseBodyPose(body, X_WO[placement.name])
+    task.set_extra_default_poses(plant, scenario, X_WO, seed)
 
 
 def _add_hand_ports(builder: DiagramBuilder, plant: MultibodyPlant, hand, dt: float) -> None:
