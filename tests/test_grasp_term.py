@@ -135,3 +135,18 @@ def test_panda_palm_is_its_capsule_not_its_bounding_box():
 def test_grasp_term_far_from_the_cloud_is_a_miss():
     (m,) = _miss(_mug_cloud(), [_top_grasp([0.3, 0.0, 0.05], 0.0)])
     assert m == pytest.approx(1.0)
+
+
+def test_fingers_on_the_flank_of_the_mug_are_a_miss():
+    # HangMugTree S1 seed 0 (session 4): the TCP on the rim's far edge, the fingers closing along the rim's
+    # tangent, so that they land on the outer wall's flanks where it faces them at 60–80°. The contact band
+    # there is too narrow in x to fit, and the old term skipped the contact test: it scored 0.03 and the
+    # mug turned out of the closing hand.
+    mug = _mug_cloud()
+    on_rim = 0.095 - 0.006
+    tangent = _top_grasp([-0.038, 0.0, on_rim], 90.0)
+    tangent_tilted = _top_grasp([-0.0326, 0.0, on_rim], 90.0, tilt_deg=17.0)
+    centred = _top_grasp([0.0, 0.0, on_rim], 90.0)
+    m_tangent, m_tilted, m_centred = _miss(mug, [tangent, tangent_tilted, centred])
+    assert m_tangent > 0.8 and m_tilted > 0.8
+    assert m_centred < 0.2

@@ -80,6 +80,7 @@ class CompositionProblem:
     #: Object clouds in W (for the grasp term); None: no grasp term.
     object_clouds: dict | None = None
     grasp: "GraspTermParams" = dc.field(default_factory=lambda: GraspTermParams())
+    overlap: "OverlapTermParams" = dc.field(default_factory=lambda: OverlapTermParams())
     #: Called with (assembly, S) after every scoring of the particles (e.g. to draw them as they denoise).
     observer: object = None
 
@@ -113,6 +114,11 @@ class CompositionProblem:
             scores.terms["grasp"] = miss
             scores.weights["grasp"] = self.grasp.weight
             scores.total = scores.total + self.grasp.weight * miss
+            if any(ph.kind == OBJECT_OBJECT for ph in self.phases):
+                overlap = tool_target_overlap(assembly, self.object_clouds, self.X_W_cloud, self.overlap)
+                scores.terms["overlap"] = overlap
+                scores.weights["overlap"] = self.overlap.weight
+                scores.total = scores.total + self.overlap.weight * overlap
         return assembly, scores
 
     def scorer(self, x0s) -> np.ndarray:
@@ -222,16 +228,27 @@ def grasp_contact_sides(P_E: np.ndarray, hand, open_width: float, params: GraspT
         m_idx, n_idx = np.nonzero(window)
         np.maximum.at(envelope, (m_idx, cell[m_idx, n_idx]), sy[m_idx, n_idx])
         outer = window & (sy >= np.take_along_axis(envelope, cell, axis=1))
-        w = (outer & (sy > first_side[:, None] - params.contact_band)).astype(float)
         # s·y ≈ a + b x + c x² + e z + f x z (z from the pad's centre): the z terms take up a pad tilted
         # against the surface along z_E and an apex line slanted across the pad (a hand pitched against a
-        # cylinder's axis), so that b, c give the apex at the pad's centre height.
-        A = np.einsum("mn,mni,mnj->mij", w, phi, phi) + 1e-9 * np.eye(5)
-        coef = np.linalg.solve(A, np.einsum("mn,mni->mi", w * sy, phi)[..., None])[..., 0]
+        # cylinder's axis), so that b, c give the apex at the pad's centre height. Fitted on the envelope
+        # near the first contact; where that band is too narrow in x to fit and the object is held across its
+        # body (a surface steeply slanted to the pad: a finger landing on a cylinder's flank, the worst
+        # case), on the whole envelope of the window.
+        def fit(w):
+            A = np.einsum("mn,mni,mnj->mij", w, phi, phi) + 1e-9 * np.eye(5)
+            coef = np.linalg.solve(A, np.einsum("mn,mni->mi", w * sy, phi)[..., None])[..., 0]
+            count = A[:, 0, 0]
+            mean_u = A[:, 0, 1] / np.maximum(count, 1.0)
+            ok = (count >= params.min_contact_points) & (A[:, 1, 1] / np.maximum(count, 1.0) - mean_u ** 2 > 0.05)
+            return coef, ok
+
+        coef, fitted = fit((outer & (sy > first_side[:, None] - params.contact_band)).astype(float))
+        refit = ~fitted & (across > 0.0)
+        if refit.any():
+            coef_all, fitted_all = fit(outer.astype(float))
+            coef = np.where(refit[:, None], coef_all, coef)
+            fitted = fitted | (refit & fitted_all)
         b, c, e = coef[:, 1] / g.finger_x, coef[:, 2] / g.finger_x ** 2, coef[:, 3] / half_z
-        count = A[:, 0, 0]
-        mean_u = A[:, 0, 1] / np.maximum(count, 1.0)
-        fitted = (count >= params.min_contact_points) & (A[:, 1, 1] / np.maximum(count, 1.0) - mean_u ** 2 > 0.05)
         with np.errstate(divide="ignore", invalid="ignore"):
             apex = np.where(c < 0.0, -b / (2.0 * c), np.inf)
         off_apex = across * _ramp(-2.0 * c, params.curved_lo, params.curved_hi) * \
@@ -282,6 +299,69 @@ def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams)
         miss += np.maximum(hold, blocked)
         n += 1
     return miss / max(n, 1)
+
+
+@dc.dataclass
+class OverlapTermParams:
+    """The tool–target overlap term of S: does the tool, moved along its object–object segment, pass through
+    the target on the way?
+
+    The robot's clearance term leaves tool and target out on purpose (they meet by design), so nothing else
+    sees a mug handle swept through a branch on its way onto it, or a bowl dragged through the plate's rim.
+    Judged on the observed clouds: the tool's cloud (at most ``max_tool_points`` of it, a fixed subset) is
+    carried along X_WA(h) = X_WE(h)·X_AE⁻¹, and a tool point within ``touch`` of a target point (the target
+    where earlier segments put it) is in contact. A waypoint's overlap is ``min(1, n_close /
+    points_for_overlap)``; the term is the mean over the segment's waypoints except the last
+    ``settle_waypoints``, where the tool is meant to come to rest on or in the target (the bowl on the plate,
+    the handle on the branch)."""
+
+    weight: float = 2.0
+    touch: float = 0.005  # m; the clouds' voxel is 5 mm
+    points_for_overlap: float = 8.0
+    settle_waypoints: int = 2
+    max_tool_points: int = 128
+
+
+def _fixed_subset(P: np.ndarray, n: int) -> np.ndarray:
+    if len(P) <= n:
+        return P
+    return P[np.sort(np.random.default_rng(0).choice(len(P), n, replace=False))]
+
+
+def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict,
+                        params: OverlapTermParams) -> np.ndarray:
+    """(M,) in [0, 1]: the mean fraction of an object–object segment's waypoints (the settling ones left out)
+    at which the tool's cloud runs into the target's (see :class:`OverlapTermParams`)."""
+    from scipy.spatial import cKDTree
+
+    M = assembly.num_particles
+    total = np.zeros(M)
+    n = 0
+    moved: dict = {}  # object -> (M,4,4): its observed cloud -> where an earlier segment left it
+    for seg, X in zip(assembly.segments, assembly.X_WE):
+        if seg.kind != OBJECT_OBJECT:
+            continue
+        X_WA = X @ np.linalg.inv(assembly.grasps[seg.tool])[:, None]  # (M,H,4,4) tool cloud frame
+        T_tool = X_WA @ np.linalg.inv(_h(X_W_cloud[seg.tool]))  # observed tool points -> at waypoint h
+        H = X.shape[1]
+        k = max(H - params.settle_waypoints, 0)
+        P, Q = object_clouds.get(seg.tool), object_clouds.get(seg.target)
+        if k and P is not None and Q is not None and len(P) and len(Q):
+            P = _fixed_subset(np.asarray(P, float), params.max_tool_points)
+            T = T_tool[:, :k]
+            if seg.target in moved:  # query in the target's observed frame
+                T = np.linalg.inv(moved[seg.target])[:, None] @ T
+            pts = np.einsum("mhij,nj->mhni", T[..., :3, :3], P) + T[..., None, :3, 3]  # (M,k,N,3)
+            d, _ = cKDTree(np.asarray(Q, float)).query(pts.reshape(-1, 3), distance_upper_bound=params.touch)
+            close = np.isfinite(d).reshape(M, k, -1).sum(axis=2)
+            total += np.minimum(1.0, close / params.points_for_overlap).mean(axis=1)
+            n += 1
+        moved[seg.tool] = T_tool[:, -1]
+    return total / max(n, 1)
+
+
+def _h(X) -> np.ndarray:
+    return X.GetAsMatrix4() if hasattr(X, "GetAsMatrix4") else np.asarray(X, float)
 
 
 @dc.dataclass
