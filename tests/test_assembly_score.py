@@ -152,3 +152,23 @@ def test_a_placed_object_is_a_later_segment_s_target_where_it_was_placed():
     expected = X_W_bowl_placed[:, None] @ segs[3].X_rel @ segs[2].X_rel[:, -1][:, None]
     assert np.allclose(targets[3], expected)
     assert np.abs(targets[3][..., 0, 3] - 0.6).max() < 0.05  # over the plate, not the bowl's first place (0.3)
+
+
+def test_the_hand_may_not_hit_an_object_object_target(setup):
+    # The target is the tool's to touch (the overlap term judges that), never the hand's or the arm's:
+    # HangMugTree's hand swept 2.6 cm into the tree while the mug went onto a branch. Here the bowl stands on a
+    # shelf 0.3 m up, clear of the table, and the pour's hand path runs down through it.
+    _, kin, spheres, _, X_WO = setup
+    rng = np.random.default_rng(1)
+    table = table_cloud(rng, 20000)
+    cup = blob_cloud(rng, (0.5, -0.2, 0.05), (0.04, 0.04, 0.05), 2000)
+    bowl = blob_cloud(rng, (0.5, 0.25, 0.35), (0.07, 0.07, 0.04), 3000)
+    scene = SceneClearance(table, {"cup": cup, "bowl": bowl})
+    X_WO = {**X_WO, "bowl": RigidTransform([0.5, 0.25, 0.31])}
+    above = _composition(M=2, pour_offset=(0.0, 0.0, 0.1))  # the TCP 0.51–0.66 m up: over the bowl
+    through = _composition(M=2, pour_offset=(0.0, 0.0, -0.1))  # the TCP 0.31–0.46 m up: through it
+    segs = [Segment(s.name, s.kind, s.tool, np.concatenate([a.X_rel, t.X_rel]), s.target)
+            for s, a, t in zip(above, above, through)]
+    s = score(assemble(segs, X_WO, kin, Q_HOME), kin, spheres, scene, ScoreParams())
+    assert np.all(s.terms["collision"][:2] == 0.0)
+    assert np.all(s.terms["collision"][2:] > 0.2)

@@ -42,6 +42,10 @@ class PhaseRequest:
     waypoints: np.ndarray
     hand_width: float = 0.08
     exclude: tuple[str, ...] = ()  # object names (keys of the object clouds) that are no obstacles here
+    #: Objects that are no obstacles to the robot itself, where they differ from ``exclude`` (None: the same).
+    #: An object–object phase lets the held tool meet its target but not the hand or arm: HangMugTree's hand
+    #: swept 2.6 cm into the tree while the mug went onto a branch.
+    robot_exclude: tuple[str, ...] | None = None
     attached: str | None = None  # object name whose cloud rides on the hand (in the TCP frame at grasp time)
     #: Planned instead when this (interaction) phase's path fails its checks, e.g. a Cartesian carry that
     #: would collide falls back to a free-space motion to the same configuration.
@@ -175,6 +179,17 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
             return PlanResult(False, f"phase {ph.name}: the interaction path collides at waypoint sample {i}: "
                                      f"{world.collision_report(world.arm_q(Qf[i]))}", done + out, ph.name,
                               "collision")
+        if ph.robot_exclude is not None and set(ph.robot_exclude) | set(carried) != set(excl):
+            # The robot alone (no tool riding on it) against what only the tool may touch.
+            robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only")
+            hits = ~check_dense(robot_world, robot_world.full_q(world.arm_q(Qf)))
+            if hits.any():
+                i = int(np.argmax(hits))
+                touched = sorted(set(excl) - set(ph.robot_exclude) - set(carried))
+                return PlanResult(False, f"phase {ph.name}: the robot itself runs into {', '.join(touched)} at "
+                                         f"waypoint sample {i}: "
+                                         f"{robot_world.collision_report(world.arm_q(Qf[i]))}", done + out, ph.name,
+                                  "collision")
         out.append(PhasePlan(ph.name, t, world.arm_q(Qf), ph.hand_width,
                              "waypoints (smooth)" if timed is not None else "waypoints",
                              path_min_distance(world, Qf, max_samples=50)))

@@ -4,8 +4,10 @@ Terms, each (M,) and ≥ 0, combined as ``S = Σ_k w_k · term_k`` with the weig
 
 - ``ik``: mean IK residual over the waypoints, in units of ``ik_scale`` (|dp| + 0.1 m·angle);
 - ``collision``: mean over waypoints of the hinge ``max(0, safe_distance − clearance)/safe_distance``, where
-  clearance is the robot spheres' distance to the cloud (the objects a segment touches on purpose left out:
-  the grasped object for agent–object, tool and target for object–object);
+  clearance is the robot spheres' distance to the cloud (the object a segment touches on purpose left out:
+  the grasped object; an object–object segment's target is the tool's to touch, never the hand's or the
+  arm's, so it stays in: the tool's own path into it is the overlap term's, see
+  :func:`h2a_drake.steering.compose.tool_target_overlap`);
 - ``joint_limit``: mean hinge of each joint's distance to its nearer limit below ``limit_margin`` (a fraction
   of the joint's range);
 - ``connection``: fraction of the samples along the straight joint-space connections (current → first
@@ -82,7 +84,7 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     excl_conn = []
     for seg, q in zip(assembly.segments, assembly.q):
         excl_conn.append((held,) if held else ())
-        exclude = (seg.tool,) if seg.kind == AGENT_OBJECT else (seg.tool, seg.target)
+        exclude = (seg.tool,)
         H = q.shape[1]
         d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
         coll.append(np.maximum(0.0, params.safe_distance - d) / params.safe_distance)

@@ -263,7 +263,7 @@ class Steering(LeafSystem):
                            PhaseRequest(f"carry_{seg.tool}", "interaction", carry, hand_width=p.close_width,
                                         attached=held, fallback=free))
                 out.append(PhaseRequest(f"{seg.name}", "interaction", q_seg, hand_width=p.close_width,
-                                        exclude=(seg.tool, seg.target), attached=held))
+                                        exclude=(seg.tool, seg.target), robot_exclude=(seg.tool,), attached=held))
                 if self._releases.get(seg.name, True):
                     back = self._cartesian(q_seg[-1], np.array([0.0, 0.0, -p.retreat_distance]),
                                            np.array([0.0, 0.0, 0.03]))

@@ -72,3 +72,31 @@ def test_structured_failure_names_the_phase_and_constraint():
     assert not plan.success
     assert plan.failed_phase == "reach" and plan.failed_constraint == "goal"
     assert "phase reach" in plan.reason and "in collision" in plan.reason
+
+
+def test_an_object_object_target_is_the_tools_to_touch_not_the_robots():
+    # HangMugTree S1 seed 1 (session 4): the hand swept 2.6 cm into the tree while the mug went onto a branch,
+    # because the hang excluded the tree from every check. The same block as above: the fingers enter it.
+    rng = np.random.default_rng(0)
+    wall = wall_cloud(rng, 20000)
+    q_end = Q_B.copy()
+    q_end[1] += 0.15
+    block = blob_cloud(rng, (0.475, 0.40, 0.05), (0.03, 0.03, 0.04), 600)
+    dut = KinematicTrajectoryOptimizer()
+    request = [PhaseRequest("reach", "free", [Q_B], hand_width=0.08),
+               PhaseRequest("hang", "interaction", np.linspace(Q_B, q_end, 5), hand_width=0.02,
+                            exclude=("block",), robot_exclude=())]
+    context = _context(dut, wall, {"block": block}, Q_A, request)
+    dut.ExecuteForcedEvents(context)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    assert not plan.success and plan.failed_phase == "hang" and plan.failed_constraint == "collision"
+    assert "the robot itself runs into block" in plan.reason
+    # Stopped 6 cm above it the fingers stay clear: the phase plans.
+    q_short = Q_B.copy()
+    q_short[1] += 0.06
+    request[1] = PhaseRequest("hang", "interaction", np.linspace(Q_B, q_short, 5), hand_width=0.02,
+                              exclude=("block",), robot_exclude=())
+    context = _context(dut, wall, {"block": block}, Q_A, request)
+    dut.ExecuteForcedEvents(context)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    assert plan.success, plan.reason
