@@ -148,3 +148,27 @@ def test_an_object_object_prior_records_its_frame_convention_and_another_is_refu
         meta_file.write_text(json.dumps(meta))
         with pytest.raises(H2AError, match="prior trained on 'centroid' object frames, this version uses 'support'"):
             load_prior(tmp_path / "run", kind="object_object")
+
+
+def test_balanced_groups_draw_a_rare_object_as_often_as_a_common_one(tmp_path):
+    from h2a_drake.priors.dataset import load_dataset
+    from h2a_drake.priors.train import balanced_row_weights
+
+    # The Panda's grasp data: 18 bowl grasps beside 40 of each cup. Drawn uniformly the bowl gets 18/58.
+    groups = np.array(["bowl"] * 18 + ["cup"] * 40)
+    w, counts = balanced_row_weights(groups)
+    assert sorted(counts.tolist()) == [18, 40]
+    rows = torch.multinomial(w, 20000, replacement=True, generator=torch.Generator().manual_seed(0))
+    share = float(np.mean(groups[rows.numpy()] == "bowl"))
+    assert 0.48 < share < 0.52
+    # Groups travel in the manifest; training asks for them only when told to balance.
+    data = make_synthetic_dataset(tmp_path / "ao", "agent_object", 6, 2, n_points=48, hand="gripper_x")
+    with pytest.raises(H2AError, match="balance_groups needs sample groups"):
+        train(cfg_for(data, tmp_path / "run", kind="agent_object", train_over={"balance_groups": True}), progress=False)
+    ds = load_dataset(data, num_points=32)
+    samples = [{"P_A": ds.P_A[i], "X_AE": ds.X[i], "width": ds.width[i]} for i in range(len(ds.X))]
+    grouped = write_dataset(tmp_path / "grouped", "agent_object", samples, list(ds.split), label="t", hand="gripper_x",
+                            groups=["a" if i % 3 else "b" for i in range(len(samples))])
+    assert load_dataset(grouped, num_points=32).group.tolist() == ["b" if i % 3 == 0 else "a" for i in range(len(samples))]
+    train(cfg_for(grouped, tmp_path / "run2", kind="agent_object", train_over={"balance_groups": True}), progress=False)
+    assert (tmp_path / "run2" / "prior.json").is_file()

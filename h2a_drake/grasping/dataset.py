@@ -163,7 +163,8 @@ def to_prior_dataset(dro_dir: str | Path, out_dir: str | Path, *, heldout_every:
     """D_ro (``dro/<object>.npz``) -> the agent–object prior's dataset (:mod:`h2a_drake.priors.dataset`).
 
     One sample per verified grasp: the object's cloud in its body frame, the 16-pose approach τ^e and the
-    grasp width. Every ``heldout_every``-th grasp of each object is held out. The priors apply rigid
+    grasp width, grouped by object (``train.balance_groups`` draws the objects equally often however many
+    grasps each has). Every ``heldout_every``-th grasp of each object is held out. The priors apply rigid
     augmentation themselves while training, so the stored augmentations are not expanded here.
     """
     from h2a_drake.priors.dataset import write_dataset
@@ -195,4 +196,4 @@ def to_prior_dataset(dro_dir: str | Path, out_dir: str | Path, *, heldout_every:
     elif hands and hands != {hand}:
         raise H2AError(f"{dro_dir}: grasps are for {sorted(hands)}, not {hand!r}")
     return write_dataset(out_dir, "agent_object", samples, splits, label="simulated-grasps", hand=hand,
-                         meta={"source": str(dro_dir), "objects": sorted(set(sources))})
+                         meta={"source": str(dro_dir), "objects": sorted(set(sources))}, groups=sources)

@@ -92,6 +92,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"                # auto | cpu | cuda
     num_threads: int = 0                # torch CPU threads; 0 = leave torch's default
+    balance_groups: bool = False        # draw every sample group (object) equally often; needs groups in the data
 
     def validate(self) -> None:
         for k in ("batch_size", "steps", "checkpoint_every", "eval_every", "heldout_items"):

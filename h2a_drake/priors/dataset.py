@@ -62,6 +62,9 @@ class PriorDataset:
     hash: str
     root: Path
     cloud_frame: str | None = None  # object_object: the object-frame convention of P_A, P_B, X (None: unrecorded)
+    #: (S,) str: each sample's group (agent_object: the object its grasp was verified on), or None when the
+    #: manifest records none; training can draw the groups equally often (``train.balance_groups``).
+    group: np.ndarray | None = None
 
     def subset(self, split: str) -> np.ndarray:
         return np.flatnonzero(self.split == split)
@@ -177,21 +180,27 @@ def load_dataset(root: str | Path, num_points: int = 512, kind: str | None = Non
             s_in = np.arange(len(d["width"]), dtype=float)
             W.append(np.interp(np.linspace(0, len(d["width"]) - 1, HORIZON), s_in, d["width"]))
     split = np.array([s["split"] for s in m["samples"]])
+    groups = [s.get("group") for s in m["samples"]]
+    group = np.array(groups) if all(g is not None for g in groups) else None
     if not np.any(split == "train"):
         raise H2AError(f"{root}: no sample has split 'train'")
     return PriorDataset(
         kind=m["kind"], P_A=np.stack(PA).astype(np.float32), P_B=np.stack(PB).astype(np.float32) if PB else None,
         X=np.stack(X), width=np.stack(W) if W else None, split=split, files=[s["file"] for s in m["samples"]],
         hand=m.get("hand"), label=str(m.get("label", "")), hash=dataset_hash(root), root=root,
-        cloud_frame=m.get("cloud_frame"))
+        cloud_frame=m.get("cloud_frame"), group=group)
 
 
 # ----------------------------------------------------------------------------------------------- writing
 
 
 def write_dataset(root: str | Path, kind: str, samples: list[dict], splits: list[str], *, label: str,
-                  hand: str | None = None, meta: dict | None = None, cloud_frame: str | None = None) -> Path:
-    """Writes samples (dicts of the npz arrays above) and the manifest (last, atomically)."""
+                  hand: str | None = None, meta: dict | None = None, cloud_frame: str | None = None,
+                  groups: list[str] | None = None) -> Path:
+    """Writes samples (dicts of the npz arrays above) and the manifest (last, atomically); ``groups``, one
+    per sample, are recorded in the manifest (see :attr:`PriorDataset.group`)."""
+    if groups is not None and len(groups) != len(samples):
+        raise H2AError(f"{len(groups)} groups for {len(samples)} samples")
     if kind not in KINDS:
         raise H2AError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     root = Path(root)
@@ -200,7 +209,7 @@ def write_dataset(root: str | Path, kind: str, samples: list[dict], splits: list
     for i, (s, sp) in enumerate(zip(samples, splits)):
         name = f"s{i:05d}.npz"
         save_npz_atomic(root / name, **s)
-        entries.append({"file": name, "split": sp})
+        entries.append({"file": name, "split": sp, **({"group": str(groups[i])} if groups is not None else {})})
     write_json_atomic(root / "manifest.json", {"format": FORMAT, "version": 1, "kind": kind, "hand": hand,
                                                "label": label, "samples": entries, "meta": meta or {},
                                                **({"cloud_frame": cloud_frame} if cloud_frame else {})})

@@ -141,6 +141,12 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> str | None:
 
 
 #: training settings that may change on resume (extend a run, change logging)
+def balanced_row_weights(groups: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
+    """Per-row draw weights (S,) under which every group is drawn equally often, and the groups' sizes."""
+    _, inverse, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
+    return torch.from_numpy(1.0 / counts[inverse.ravel()]).double(), counts
+
+
 RESUMABLE = ("steps", "checkpoint_every", "eval_every", "device", "num_threads")
 
 
@@ -169,6 +175,13 @@ def train(cfg: RunConfig, *, resume: bool = False, progress: bool = True, comman
     held = ds.subset("heldout")
     held_b = Batcher(ds, held, model, cfg) if len(held) else None
 
+    row_weights = None
+    if tc.balance_groups:
+        if ds.group is None:
+            raise H2AError(f"{cfg.data}: train.balance_groups needs sample groups, and the manifest records none "
+                           "(rebuild the dataset, e.g. with h2a grasp-dataset)")
+        row_weights, counts = balanced_row_weights(ds.group[ds.subset("train")])
+        log(f"balanced sampling over {len(counts)} groups of {counts.min()}–{counts.max()} training samples")
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     step, history = 0, []
     state_exists = (out / "latest.json").is_file()
@@ -213,7 +226,8 @@ def train(cfg: RunConfig, *, resume: bool = False, progress: bool = True, comman
     running, hl = None, (history[-1].get("heldout_loss") if history else None)
     while step < tc.steps:
         model.train()
-        rows = torch.randint(len(train_b), (tc.batch_size,), generator=g)
+        rows = (torch.multinomial(row_weights, tc.batch_size, replacement=True, generator=g)
+                if row_weights is not None else torch.randint(len(train_b), (tc.batch_size,), generator=g))
         P_A, P_B, x0 = train_b.draw(rows, g, device)
         t = torch.randint(T, (tc.batch_size,), generator=g).to(device)
         eps = torch.randn(x0.shape, generator=g).to(device)
