@@ -148,3 +148,28 @@ def test_a_colliding_interaction_phase_falls_back(wall):
     assert r.success, r.reason
     assert [p.name for p in r.phases] == ["carry"] and r.phases[0].method != "waypoints"
     assert np.allclose(r.phases[0].q[-1], Q_B, atol=1e-3)
+
+
+def test_a_moved_object_is_an_obstacle_where_it_was_put_not_where_it_was_seen():
+    # PrepareTable: the bowl stands on the plate when the box is fetched. The fingers' path lowers the TCP
+    # into a block at (0.475, 0.40): in its way where it was seen, clear once it was moved 0.3 m away, and in
+    # the way again when another object was put there.
+    from h2a_drake.planning.scenes import blob_cloud
+
+    rng = np.random.default_rng(0)
+    block = blob_cloud(rng, (0.475, 0.40, 0.05), (0.03, 0.03, 0.04), 600)
+    other = blob_cloud(rng, (0.775, 0.40, 0.05), (0.03, 0.03, 0.04), 600)
+    cache = WorldCache(np.zeros((0, 3)), {"block": block, "other": other}, CollisionWorldParams())
+    q_end = Q_B.copy()
+    q_end[1] += 0.15
+    path = np.linspace(Q_B, q_end, 5)
+    away, back = np.eye(4), np.eye(4)
+    away[0, 3], back[0, 3] = 0.3, -0.3
+
+    def plan(moved):
+        return plan_phases(cache, Q_B, [PhaseRequest("touch", "interaction", path, hand_width=0.02, moved=moved)])
+
+    assert plan(None).failed_constraint == "collision"
+    assert plan({"block": away}).success
+    r = plan({"block": away, "other": back})
+    assert not r.success and r.failed_constraint == "collision"

@@ -46,6 +46,9 @@ class PhaseRequest:
     #: An object–object phase lets the held tool meet its target but not the hand or arm: HangMugTree's hand
     #: swept 2.6 cm into the tree while the mug went onto a branch.
     robot_exclude: tuple[str, ...] | None = None
+    #: Objects an earlier phase moved: name -> (4,4) rigid transform from the observed cloud to where it lies
+    #: during this phase (PrepareTable's bowl stands on the plate when the box is fetched and put into it).
+    moved: dict | None = None
     attached: str | None = None  # object name whose cloud rides on the hand (in the TCP frame at grasp time)
     #: Planned instead when this (interaction) phase's path fails its checks, e.g. a Cartesian carry that
     #: would collide falls back to a free-space motion to the same configuration.
@@ -118,10 +121,19 @@ class WorldCache:
         self.robot = robot
         self._worlds: dict = {}
 
-    def get(self, exclude: tuple[str, ...] = (), attached_E: np.ndarray | None = None, key_extra=None) -> CollisionWorld:
-        key = (tuple(sorted(exclude)), key_extra)
+    def get(self, exclude: tuple[str, ...] = (), attached_E: np.ndarray | None = None, key_extra=None,
+            moved: dict | None = None) -> CollisionWorld:
+        """The world of the scene and every object not excluded, each ``moved`` object's cloud where it was put
+        (see :attr:`PhaseRequest.moved`)."""
+        moved = {k: np.asarray(v, float) for k, v in (moved or {}).items() if k in self.objects and k not in exclude}
+        key = (tuple(sorted(exclude)), key_extra,
+               tuple((k, np.round(moved[k], 6).tobytes()) for k in sorted(moved)))
         if key not in self._worlds:
-            pts = [self.scene] + [v for k, v in self.objects.items() if k not in exclude]
+            def placed(k, v):
+                T = moved.get(k)
+                return v if T is None else v @ T[:3, :3].T + T[:3, 3]
+
+            pts = [self.scene] + [placed(k, v) for k, v in self.objects.items() if k not in exclude]
             self._worlds[key] = build_collision_world(np.vstack(pts), self.params, X_WBase=self.X_WBase,
                                                       attached_points_E=attached_E, robot=self.robot)
         return self._worlds[key]
@@ -151,7 +163,7 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
     carried = (ph.attached,) if ph.attached else ()
     excl = tuple(ph.exclude) + carried
     # The free-space connection (or the whole free phase): every object an obstacle but the carried one.
-    world_free = cache.get(carried, attached_E, ph.attached)
+    world_free = cache.get(carried, attached_E, ph.attached, ph.moved)
     target = ph.waypoints[-1] if ph.kind == "free" else ph.waypoints[0]
     via = list(ph.waypoints[:-1]) if ph.kind == "free" else []
     if np.max(np.abs(target - q_cur)) > 1e-6 or via:
@@ -163,7 +175,7 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
                              r.method, r.min_distance_m))
         q_cur = r.q[-1]
     if ph.kind == "interaction" and len(ph.waypoints) > 1:
-        world = cache.get(excl, attached_E, ph.attached)
+        world = cache.get(excl, attached_E, ph.attached, ph.moved)
         lo, hi = world.joint_limits()
         if np.any(ph.waypoints < lo - 1e-9) or np.any(ph.waypoints > hi + 1e-9):
             return PlanResult(False, f"phase {ph.name}: a waypoint violates the joint limits", done + out, ph.name,
@@ -181,7 +193,7 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
                               "collision")
         if ph.robot_exclude is not None and set(ph.robot_exclude) | set(carried) != set(excl):
             # The robot alone (no tool riding on it) against what only the tool may touch.
-            robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only")
+            robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only", ph.moved)
             hits = ~check_dense(robot_world, robot_world.full_q(world.arm_q(Qf)))
             if hits.any():
                 i = int(np.argmax(hits))

@@ -160,7 +160,7 @@ class Steering(LeafSystem):
 
             publish_clouds(self._meshcat, scene, objects)
             self.particle_paths = publish_particles(self._meshcat, history)
-        requests = self.requests(result, q)
+        requests = self.requests(result, q, prior_set.X_W_cloud)
         planning, planning_scene = self.planning_clouds(prior_set, scene, objects)
         summary = {
             "ready": True,
@@ -241,34 +241,47 @@ class Steering(LeafSystem):
         Q[-1] = q_to
         return np.vstack([q_from[None], Q])
 
-    def requests(self, result: CompositionResult, q_start: np.ndarray) -> list[PhaseRequest]:
-        """The chosen composition as the trajectory optimiser's phases."""
+    def requests(self, result: CompositionResult, q_start: np.ndarray, X_W_cloud: dict | None = None
+                 ) -> list[PhaseRequest]:
+        """The chosen composition as the trajectory optimiser's phases (``X_W_cloud``: the objects' observed
+        cloud frames, to place the clouds of objects it moves; None: they stay where they were seen)."""
         p = self._params
         out: list[PhaseRequest] = []
         held, q_last = None, np.asarray(q_start, float)
         qs = [q[0] for q in result.assembly.q]  # (H,n) per segment
-        for seg, q_seg in zip(result.segments, qs):
+        # Objects placed by an object-object segment lie where it left them for every later phase: the
+        # transform of the observed cloud to there, X_WA(H) · X_WA(observed)⁻¹, X_WA(H) = X_WE(H) · X_AE⁻¹.
+        moved: dict = {}
+        a = result.assembly
+        for seg, q_seg, X_WE in zip(result.segments, qs, a.X_WE):
+            now = dict(moved) or None
             if seg.kind == AGENT_OBJECT:
-                out.append(PhaseRequest(f"reach_{seg.tool}", "free", q_seg[:1], hand_width=p.open_width))
+                out.append(PhaseRequest(f"reach_{seg.tool}", "free", q_seg[:1], hand_width=p.open_width, moved=now))
                 out.append(PhaseRequest(f"grasp_{seg.tool}", "interaction", q_seg, hand_width=p.open_width,
-                                        exclude=(seg.tool,)))
+                                        exclude=(seg.tool,), moved=now))
                 lift = self._cartesian(q_seg[-1], None, np.array([0.0, 0.0, p.lift_height]))
                 out.append(PhaseRequest(f"lift_{seg.tool}", "interaction", np.vstack([q_seg[-1:], lift]),
-                                        hand_width=p.close_width, exclude=(seg.tool,), attached=seg.tool))
+                                        hand_width=p.close_width, exclude=(seg.tool,), attached=seg.tool, moved=now))
                 held, q_last = seg.tool, lift[-1]
             else:
-                free = PhaseRequest(f"carry_{seg.tool}", "free", q_seg[:1], hand_width=p.close_width, attached=held)
+                free = PhaseRequest(f"carry_{seg.tool}", "free", q_seg[:1], hand_width=p.close_width, attached=held,
+                                    moved=now)
                 carry = self._carry(q_last, q_seg[0]) if held is not None else None
                 out.append(free if carry is None else
                            PhaseRequest(f"carry_{seg.tool}", "interaction", carry, hand_width=p.close_width,
-                                        attached=held, fallback=free))
+                                        attached=held, fallback=free, moved=now))
                 out.append(PhaseRequest(f"{seg.name}", "interaction", q_seg, hand_width=p.close_width,
-                                        exclude=(seg.tool, seg.target), robot_exclude=(seg.tool,), attached=held))
+                                        exclude=(seg.tool, seg.target), robot_exclude=(seg.tool,), attached=held,
+                                        moved=now))
+                if X_W_cloud and seg.tool in X_W_cloud:
+                    X_WA_end = X_WE[0, -1] @ np.linalg.inv(a.grasps[seg.tool][0])
+                    moved[seg.tool] = X_WA_end @ np.linalg.inv(np.asarray(X_W_cloud[seg.tool], float))
                 if self._releases.get(seg.name, True):
                     back = self._cartesian(q_seg[-1], np.array([0.0, 0.0, -p.retreat_distance]),
                                            np.array([0.0, 0.0, 0.03]))
                     out.append(PhaseRequest(f"release_{seg.tool}", "interaction", np.vstack([q_seg[-1:], back]),
-                                            hand_width=p.open_width, exclude=(seg.tool, seg.target)))
+                                            hand_width=p.open_width, exclude=(seg.tool, seg.target),
+                                            moved=dict(moved)))
                     held = None
                 q_last = out[-1].waypoints[-1]
         return out
