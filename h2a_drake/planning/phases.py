@@ -46,6 +46,9 @@ class PhaseRequest:
     #: An object–object phase lets the held tool meet its target but not the hand or arm: HangMugTree's hand
     #: swept 2.6 cm into the tree while the mug went onto a branch.
     robot_exclude: tuple[str, ...] | None = None
+    #: The robot-only check of ``robot_exclude`` covers the path up to this waypoint (None: all of it): where
+    #: the tool settles on its target the hand holding it comes close to the target too.
+    robot_check_until: int | None = None
     #: Objects an earlier phase moved: name -> (4,4) rigid transform from the observed cloud to where it lies
     #: during this phase (PrepareTable's bowl stands on the plate when the box is fetched and put into it).
     moved: dict | None = None
@@ -194,7 +197,12 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
         if ph.robot_exclude is not None and set(ph.robot_exclude) | set(carried) != set(excl):
             # The robot alone (no tool riding on it) against what only the tool may touch.
             robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only", ph.moved)
-            hits = ~check_dense(robot_world, robot_world.full_q(world.arm_q(Qf)))
+            arm = world.arm_q(Qf)
+            n = len(arm)
+            if ph.robot_check_until is not None and ph.robot_check_until < len(ph.waypoints) - 1:
+                w = ph.waypoints[max(ph.robot_check_until, 0)]
+                n = int(np.argmin(np.linalg.norm(arm - w[None], axis=1))) + 1
+            hits = ~check_dense(robot_world, robot_world.full_q(arm[:n]))
             if hits.any():
                 i = int(np.argmax(hits))
                 touched = sorted(set(excl) - set(ph.robot_exclude) - set(carried))

@@ -6,7 +6,8 @@ Terms, each (M,) and ≥ 0, combined as ``S = Σ_k w_k · term_k`` with the weig
 - ``collision``: mean over waypoints of the hinge ``max(0, safe_distance − clearance)/safe_distance``, where
   clearance is the robot spheres' distance to the cloud (the object a segment touches on purpose left out:
   the grasped object; an object–object segment's target is the tool's to touch, never the hand's or the
-  arm's, so it stays in: the tool's own path into it is the overlap term's, see
+  arm's, so it stays in but for the last ``settle_waypoints``, where the tool settles on it and the hand
+  holding it comes close; the tool's own path into it is the overlap term's, see
   :func:`h2a_drake.steering.compose.tool_target_overlap`);
 - ``joint_limit``: mean hinge of each joint's distance to its nearer limit below ``limit_margin`` (a fraction
   of the joint's range);
@@ -28,6 +29,10 @@ from h2a_drake.planning.distance_field import RobotSpheres, SceneClearance
 from h2a_drake.planning.kinematics import BatchedKinematics
 
 
+#: See :attr:`ScoreParams.settle_waypoints` (the overlap term and the trajectory optimiser use the same).
+SETTLE_WAYPOINTS = 2
+
+
 @dc.dataclass
 class ScoreParams:
     w_ik: float = 1.0
@@ -38,6 +43,9 @@ class ScoreParams:
     safe_distance: float = 0.02  # m
     limit_margin: float = 0.05  # fraction of each joint's range
     connection_samples: int = 12
+    #: The last waypoints of an object–object segment, where the tool settles on its target (the bowl on the
+    #: plate, the handle on the branch): the hand may come close to the target there.
+    settle_waypoints: int = SETTLE_WAYPOINTS
 
     def weights(self) -> dict:
         return {"ik": self.w_ik, "collision": self.w_collision, "joint_limit": self.w_joint_limit,
@@ -84,9 +92,12 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     excl_conn = []
     for seg, q in zip(assembly.segments, assembly.q):
         excl_conn.append((held,) if held else ())
-        exclude = (seg.tool,)
         H = q.shape[1]
-        d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
+        d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, H)
+        k = max(H - params.settle_waypoints, 0)
+        if seg.kind != AGENT_OBJECT and k < H:
+            d_settle = _clearance(kin, spheres, scene, q[:, k:].reshape(-1, kin.num_joints), (seg.tool, seg.target))
+            d[:, k:] = d_settle.reshape(M, H - k)
         coll.append(np.maximum(0.0, params.safe_distance - d) / params.safe_distance)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool

@@ -23,7 +23,7 @@ import torch
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.assembly import AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble
-from h2a_drake.planning.score import ScoreParams, Scores, score
+from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, score
 from h2a_drake.steering.smc import SteeringParams, rejection_sample, steer
 
 
@@ -318,7 +318,7 @@ class OverlapTermParams:
     weight: float = 2.0
     touch: float = 0.005  # m; the clouds' voxel is 5 mm
     points_for_overlap: float = 8.0
-    settle_waypoints: int = 2
+    settle_waypoints: int = SETTLE_WAYPOINTS
     max_tool_points: int = 128
 
 

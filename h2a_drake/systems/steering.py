@@ -17,6 +17,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from h2a_drake.planning.assembly import AGENT_OBJECT
 from h2a_drake.planning.kinematics import ik_dls, pose_error, rotation_log
 from h2a_drake.planning.phases import PhaseRequest
+from h2a_drake.planning.score import ScoreParams
 from h2a_drake.video.geometry import so3_exp
 from h2a_drake.steering.compose import ComposeParams, CompositionProblem, CompositionResult, compose
 
@@ -272,6 +273,7 @@ class Steering(LeafSystem):
                                         attached=held, fallback=free, moved=now))
                 out.append(PhaseRequest(f"{seg.name}", "interaction", q_seg, hand_width=p.close_width,
                                         exclude=(seg.tool, seg.target), robot_exclude=(seg.tool,), attached=held,
+                                        robot_check_until=len(q_seg) - 1 - ScoreParams().settle_waypoints,
                                         moved=now))
                 if X_W_cloud and seg.tool in X_W_cloud:
                     X_WA_end = X_WE[0, -1] @ np.linalg.inv(a.grasps[seg.tool][0])

@@ -91,6 +91,14 @@ def test_an_object_object_target_is_the_tools_to_touch_not_the_robots():
     plan = dut.GetOutputPort("plan").Eval(context)
     assert not plan.success and plan.failed_phase == "hang" and plan.failed_constraint == "collision"
     assert "the robot itself runs into block" in plan.reason
+    # Where the tool settles the hand comes close to the target: checked only up to waypoint 2 (TCP 12 cm
+    # up, the fingertips above the block's top), the same path plans.
+    request[1] = PhaseRequest("hang", "interaction", np.linspace(Q_B, q_end, 5), hand_width=0.02,
+                              exclude=("block",), robot_exclude=(), robot_check_until=2)
+    context = _context(dut, wall, {"block": block}, Q_A, request)
+    dut.ExecuteForcedEvents(context)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    assert plan.success, plan.reason
     # Stopped 6 cm above it the fingers stay clear: the phase plans.
     q_short = Q_B.copy()
     q_short[1] += 0.06
