@@ -4,6 +4,9 @@
 
 - ``ray=None, workers=1``: in this process, one after the other;
 - ``ray=None, workers=N``: N spawned processes (``fn`` must be importable, jobs picklable);
+- ``isolate=True``: every job in a spawned process of its own, at most ``workers`` at once, so that a job
+  whose process dies (a C++ abort in Drake, the OOM killer) costs only itself: its result is
+  ``on_crash(job, exitcode)`` and the other jobs go on (a process pool would break and lose them all);
 - ``ray="local"``: a Ray instance started here for this call, bound to 127.0.0.1 with no dashboard (what the
   tests use); ``ray="auto"`` or ``ray="ray://host:10001"`` / ``"host:6379"``: an existing cluster, so a
   paper-scale evaluation spreads over its machines. Ray is an optional extra (``pip install .[ray]``).
@@ -20,7 +23,8 @@ from h2a_drake.errors import H2AError
 
 def map_jobs(fn: Callable, jobs: Sequence, *, workers: int | None = None, ray: str | None = None,
              desc: str = "jobs", progress: bool = True, unit: str = "job",
-             on_result: Callable[[int, object], None] | None = None) -> list:
+             on_result: Callable[[int, object], None] | None = None, isolate: bool = False,
+             on_crash: Callable[[object, int], object] | None = None) -> list:
     from tqdm import tqdm
 
     jobs = list(jobs)
@@ -30,6 +34,8 @@ def map_jobs(fn: Callable, jobs: Sequence, *, workers: int | None = None, ray: s
     try:
         if ray:
             _map_ray(fn, jobs, done, ray, workers)
+        elif isolate:
+            _map_isolated(fn, jobs, done, max(1, min(workers or os.cpu_count() or 1, len(jobs))), on_crash)
         elif (workers or os.cpu_count() or 1) == 1 or len(jobs) <= 1:
             for i, j in enumerate(jobs):
                 done(i, fn(j))
@@ -59,6 +65,70 @@ class _Done:
         self.bar.update(1)
         if self.on_result is not None:
             self.on_result(i, result)
+
+
+def _run_isolated(fn, job, conn) -> None:
+    try:
+        conn.send((True, fn(job)))
+    except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
+        conn.send((False, e))
+    finally:
+        conn.close()
+
+
+def _exit_text(code: int | None) -> str:
+    import signal
+
+    if code is not None and code < 0:
+        try:
+            return f"exit code {code} ({signal.Signals(-code).name})"
+        except ValueError:
+            pass
+    return f"exit code {code}"
+
+
+def _map_isolated(fn, jobs, done_cb: _Done, n: int, on_crash) -> None:
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    pending = list(enumerate(jobs))
+    running: dict = {}  # job index -> (process, receiving end)
+    try:
+        while pending or running:
+            while pending and len(running) < n:
+                i, job = pending.pop(0)
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_run_isolated, args=(fn, job, send), daemon=True)
+                proc.start()
+                send.close()
+                running[i] = (proc, recv)
+            wait([r for _, r in running.values()] + [p.sentinel for p, _ in running.values()], timeout=5.0)
+            for i, (proc, recv) in list(running.items()):
+                got = None
+                if recv.poll():
+                    try:
+                        got = recv.recv()
+                    except EOFError:
+                        got = None
+                elif proc.is_alive():
+                    continue
+                proc.join()
+                recv.close()
+                del running[i]
+                if got is None:
+                    if on_crash is None:
+                        raise H2AError(f"job {i} ({jobs[i]!r}): its process died, {_exit_text(proc.exitcode)}")
+                    done_cb(i, on_crash(jobs[i], proc.exitcode))
+                elif got[0]:
+                    done_cb(i, got[1])
+                else:
+                    raise got[1]
+    finally:
+        for proc, recv in running.values():
+            proc.kill()
+            proc.join()
+            recv.close()
 
 
 def _map_ray(fn, jobs, done_cb: _Done, address: str, workers: int | None) -> None:

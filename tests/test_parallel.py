@@ -55,3 +55,35 @@ def test_on_result_hears_every_job_once_with_its_index():
     out = map_jobs(math.factorial, [5, 2, 4], workers=2, progress=False, on_result=lambda i, r: heard.append((i, r)))
     assert out == [120, 2, 24]
     assert sorted(heard) == [(0, 120), (1, 2), (2, 24)]
+
+
+def _abort_on_3(j):
+    if j == 3:
+        os.abort()  # what a failed Drake assertion does to its process
+    if j == 4:
+        raise ValueError("four")
+    return 2 * j
+
+
+def test_isolated_jobs_survive_a_job_whose_process_dies():
+    # PrepareTable OOD (session 4): a Drake C++ assertion aborted one trial's process, the process pool broke,
+    # and `h2a eval` died with 7 trials to go and no table.
+    out = map_jobs(_abort_on_3, [1, 3, 2, 5], workers=2, progress=False, isolate=True,
+                   on_crash=lambda job, code: ("crashed", job, code))
+    assert out[0] == 2 and out[2] == 4 and out[3] == 10
+    assert out[1][:2] == ("crashed", 3) and out[1][2] == -6  # SIGABRT
+    # An exception is the job's own error, raised here as before; a death without on_crash is one clear line.
+    with pytest.raises(ValueError, match="four"):
+        map_jobs(_abort_on_3, [1, 4], workers=2, progress=False, isolate=True)
+    from h2a_drake.errors import H2AError
+
+    with pytest.raises(H2AError, match=r"its process died, exit code -6 \(SIGABRT\)"):
+        map_jobs(_abort_on_3, [3], workers=1, progress=False, isolate=True)
+
+
+def test_eval_records_a_trial_whose_process_died():
+    from h2a_drake.commands.run import _eval_crashed
+
+    r = _eval_crashed(("diagrams/pour_in_bowl.scenarios.yaml", "S1", 0, "steering", 64, None), -6)
+    assert r["task"] == "pour_in_bowl" and r["success"] is False
+    assert r["failure_reason"] == {"stage": "error", "reason": "the trial's process died, exit code -6 (SIGABRT)"}

@@ -105,6 +105,18 @@ def _eval_one(job) -> dict:
         return failed("error", f"{type(e).__name__}: {e} ({Path(where.filename).name}:{where.lineno})")
 
 
+def _eval_crashed(job, exitcode) -> dict:
+    """The record of a trial whose process died (``h2a eval`` runs each trial in a process of its own)."""
+    from h2a_drake.config import load_scenario
+    from h2a_drake.parallel import _exit_text
+
+    file, name, seed, method = job[:4]
+    return {"task": load_scenario(file, name).task, "variant": name, "seed": seed, "method": method,
+            "success": False, "failure_reason": {"stage": "error", "reason": f"the trial's process died, "
+                                                 f"{_exit_text(exitcode)}"},
+            "planning_wall_time_s": 0.0, "num_assemblies": 0, "sim_time_s": 0.0, "file": str(file)}
+
+
 def _job_key(file, name, seed, method) -> tuple:
     return (Path(file).name, str(name), int(seed), str(method))
 
@@ -151,8 +163,9 @@ def _run_eval(args: argparse.Namespace) -> int:
             log.write(json.dumps(result) + "\n")
             log.flush()
 
+        # A trial whose process dies (a C++ abort in Drake) is recorded as such; the others go on.
         fresh = map_jobs(_eval_one, todo, workers=args.jobs, ray=args.ray, desc="eval", unit="trial",
-                         on_result=record)
+                         on_result=record, isolate=not args.ray, on_crash=_eval_crashed)
     done = {_job_key(*j[:4]): r for j, r in zip(todo, fresh)} | kept
     results = [done[_job_key(*j[:4])] for j in jobs]
     paths = write_report(results, args.out)
