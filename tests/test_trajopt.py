@@ -173,3 +173,18 @@ def test_a_moved_object_is_an_obstacle_where_it_was_put_not_where_it_was_seen():
     assert plan({"block": away}).success
     r = plan({"block": away, "other": back})
     assert not r.success and r.failed_constraint == "collision"
+
+
+def test_a_toppra_timing_that_overshoots_the_path_is_clipped_to_its_end():
+    # Toppra's s(t) can end a hair beyond the path's last break; Drake aborts the process when a
+    # PiecewisePolynomial is evaluated there (PrepareTable OOD seed 1, session 4).
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from h2a_drake.planning.trajopt import TimedPath
+
+    path = PiecewisePolynomial.FirstOrderHold([0.0, 1.0], np.array([[0.0, 1.0], [0.0, 2.0]]))
+    s = PiecewisePolynomial.FirstOrderHold([0.0, 2.0], np.array([[0.0, 1.0 + 1e-9]]))
+    timed = TimedPath(path, s)
+    assert (timed.start_time(), timed.end_time()) == (0.0, 2.0)
+    np.testing.assert_allclose(timed.vector_values(np.array([0.0, 1.0, 2.0, 2.0 + 1e-12])),
+                               [[0.0, 0.5, 1.0, 1.0], [0.0, 1.0, 2.0, 2.0]], atol=1e-8)

@@ -38,7 +38,7 @@ from pydrake.multibody.inverse_kinematics import MinimumDistanceLowerBoundConstr
 from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
 from pydrake.planning import KinematicTrajectoryOptimization
 from pydrake.solvers import SnoptSolver, Solve, SolutionResult
-from pydrake.trajectories import BsplineTrajectory, PathParameterizedTrajectory, PiecewisePolynomial
+from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.collision_world import CollisionWorld
@@ -408,8 +408,33 @@ def shortcut(world: CollisionWorld, Q: np.ndarray, params: TrajOptParams) -> np.
 # ----------------------------------------------------------------------------------------------------
 
 
-def time_path_toppra(world: CollisionWorld, path, params: TrajOptParams):
-    """Time-optimal parametrisation of a smooth path under velocity and acceleration limits (Drake Toppra)."""
+class TimedPath:
+    """q(t) = path(s(t)) of a Toppra parametrisation, with s clipped to the path's own interval.
+
+    Toppra's s(t) can overshoot the path's end by round-off (more so after it "failed to find the maximum path
+    acceleration" at a knot), and Drake's PiecewisePolynomial aborts the whole process when evaluated outside
+    its breaks (PrepareTable OOD seed 1 took an evaluation down with it); pydrake's PathParameterizedTrajectory
+    passes s through unclipped. Only what the planner reads is offered: start/end time and vector_values."""
+
+    def __init__(self, path, s_traj):
+        self.path, self.s_traj = path, s_traj
+        self._lo, self._hi = path.start_time(), path.end_time()
+
+    def start_time(self) -> float:
+        return self.s_traj.start_time()
+
+    def end_time(self) -> float:
+        return self.s_traj.end_time()
+
+    def vector_values(self, ts) -> np.ndarray:
+        ts = np.clip(np.asarray(ts, float), self.start_time(), self.end_time())
+        s = np.clip(np.asarray(self.s_traj.vector_values(ts), float).reshape(-1), self._lo, self._hi)
+        return self.path.vector_values(s)
+
+
+def time_path_toppra(world: CollisionWorld, path, params: TrajOptParams) -> TimedPath | None:
+    """Time-optimal parametrisation of a smooth path under velocity and acceleration limits (Drake Toppra);
+    None when Toppra fails or its timing is not finite and increasing."""
     _, _, v_hi, a_hi = _limits(world, params)
     grid = Toppra.CalcGridPoints(path, CalcGridPointsOptions())
     toppra = Toppra(path, world.plant, grid)
@@ -418,7 +443,13 @@ def time_path_toppra(world: CollisionWorld, path, params: TrajOptParams):
     s_traj = toppra.SolvePathParameterization()
     if s_traj is None:
         return None
-    return PathParameterizedTrajectory(path, s_traj)
+    t0, t1 = s_traj.start_time(), s_traj.end_time()
+    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+        return None
+    s = np.asarray(s_traj.vector_values(np.linspace(t0, t1, 64)), float).reshape(-1)
+    if not np.all(np.isfinite(s)):
+        return None
+    return TimedPath(path, s_traj)
 
 
 def time_waypoints_smooth(world: CollisionWorld, Q_full: np.ndarray, params: TrajOptParams, step: float
