@@ -6,8 +6,9 @@ Terms, each (M,) and ≥ 0, combined as ``S = Σ_k w_k · term_k`` with the weig
 - ``collision``: mean over waypoints of the hinge ``max(0, safe_distance − clearance)/safe_distance``, where
   clearance is the robot spheres' distance to the cloud (the object a segment touches on purpose left out:
   the grasped object; an object–object segment's target is the tool's to touch, never the hand's or the
-  arm's, so it stays in but for the last ``settle_waypoints``, where the tool settles on it and the hand
-  holding it comes close; the tool's own path into it is the overlap term's, see
+  arm's, so it stays in, with the smaller ``target_safe_distance`` (a pouring hand works just above the
+  bowl's rim), but for the last ``settle_waypoints``, where the tool settles on it and the hand holding it
+  comes close; the tool's own path into it is the overlap term's, see
   :func:`h2a_drake.steering.compose.tool_target_overlap`);
 - ``joint_limit``: mean hinge of each joint's distance to its nearer limit below ``limit_margin`` (a fraction
   of the joint's range);
@@ -41,6 +42,7 @@ class ScoreParams:
     w_connection: float = 1.0
     ik_scale: float = 0.01  # m
     safe_distance: float = 0.02  # m
+    target_safe_distance: float = 0.005  # m: the hand and arm from an object–object segment's target
     limit_margin: float = 0.05  # fraction of each joint's range
     connection_samples: int = 12
     #: The last waypoints of an object–object segment, where the tool settles on its target (the bowl on the
@@ -93,12 +95,19 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     for seg, q in zip(assembly.segments, assembly.q):
         excl_conn.append((held,) if held else ())
         H = q.shape[1]
-        d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, H)
-        k = max(H - params.settle_waypoints, 0)
-        if seg.kind != AGENT_OBJECT and k < H:
-            d_settle = _clearance(kin, spheres, scene, q[:, k:].reshape(-1, kin.num_joints), (seg.tool, seg.target))
-            d[:, k:] = d_settle.reshape(M, H - k)
-        coll.append(np.maximum(0.0, params.safe_distance - d) / params.safe_distance)
+        Q = q.reshape(-1, kin.num_joints)
+        if seg.kind == AGENT_OBJECT:
+            d = _clearance(kin, spheres, scene, Q, (seg.tool,)).reshape(M, H)
+            c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
+        else:
+            d = _clearance(kin, spheres, scene, Q, (seg.tool, seg.target)).reshape(M, H)
+            c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
+            k = max(H - params.settle_waypoints, 0)
+            if k:  # the target too, before the tool settles on it
+                d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, k)
+                c[:, :k] = np.maximum(c[:, :k], np.maximum(0.0, params.target_safe_distance - d_t)
+                                      / params.target_safe_distance)
+        coll.append(c)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool
     collision = np.concatenate(coll, axis=1).mean(axis=1)
