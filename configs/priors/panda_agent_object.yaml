@@ -1,14 +1,10 @@
 # The shipped agent-object (grasp) prior of the Panda hand: models/priors/panda_agent_object/.
 # Data: grasps verified in Drake simulation, made by
 #   h2a gen-grasps --hand panda --objects cup,cup_tall,cup_handle,mug,bowl,bowl_wide,cookie_box --n 40 --out data/dro_panda_v2 --jobs 1 --augment 8
-#   h2a grasp-dataset data/dro_panda_v2 --out data/priors/panda_grasps_v3
-# (OOD-only objects such as bowl_deep are left out.) The dataset records each grasp's object and
-# train.balance_groups draws the 7 objects equally often (the bowl has 18 verified grasps, bowl_wide 5,
-# each cup 40). 16000 steps (session 4; was 8000 without balancing): the share of sampled grasps whose pads
-# would hold (the grasp term's hold quality > 0.8) went from 0.02 to 0.09 on the bowl, 0.27 to 0.62 on the
-# mug, 0.15 to 0.53 on the cookie box. At 2500 steps the samples had not yet separated the two grasp modes
-# (rim pinch, 0.4 cm wide; whole cup from above, 6.5 cm).
-data: data/priors/panda_grasps_v3
+#   h2a grasp-dataset data/dro_panda_v2 --out data/priors/panda_grasps_v2
+# (OOD-only objects such as bowl_deep are left out.) 8000 steps: at 2500 the samples had not yet
+# separated the two grasp modes (rim pinch, 0.4 cm wide; whole cup from above, 6.5 cm).
+data: data/priors/panda_grasps_v2
 out: models/priors/panda_agent_object
 prior:
   kind: agent_object
@@ -22,7 +18,7 @@ prior:
 augment: {rotation: yaw, target_rotation: yaw, yaw_range_deg: 180.0, translation_std: 0.0}
 train:
   batch_size: 64
-  steps: 16000
+  steps: 8000
   lr: 1.0e-3
   lr_warmup_steps: 100
   ema_decay: 0.999
@@ -31,4 +27,3 @@ train:
   seed: 0
   device: auto
   num_threads: 1
-  balance_groups: true
