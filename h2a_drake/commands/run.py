@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--particles", type=int, default=64)
     p.add_argument("--priors", type=Path, default=None)
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores), each trial in one of its own; 1: in this process")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run trials as Ray tasks: an existing cluster's ADDRESS, auto, or local (a Ray instance on "
                         "127.0.0.1 for this run); needs pip install .[ray]")
@@ -163,9 +163,11 @@ def _run_eval(args: argparse.Namespace) -> int:
             log.write(json.dumps(result) + "\n")
             log.flush()
 
-        # A trial whose process dies (a C++ abort in Drake) is recorded as such; the others go on.
+        # Over processes, each trial gets one of its own: a trial whose process dies (a C++ abort in Drake) is
+        # recorded as such and the others go on. --jobs 1 runs them here, one after the other (a crash ends
+        # the evaluation; --resume continues it).
         fresh = map_jobs(_eval_one, todo, workers=args.jobs, ray=args.ray, desc="eval", unit="trial",
-                         on_result=record, isolate=not args.ray, on_crash=_eval_crashed)
+                         on_result=record, isolate=not args.ray and args.jobs != 1, on_crash=_eval_crashed)
     done = {_job_key(*j[:4]): r for j, r in zip(todo, fresh)} | kept
     results = [done[_job_key(*j[:4])] for j in jobs]
     paths = write_report(results, args.out)
