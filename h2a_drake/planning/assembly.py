@@ -93,6 +93,15 @@ def _as_h(X) -> np.ndarray:
     return X.GetAsMatrix4() if isinstance(X, RigidTransform) else np.asarray(X, float)
 
 
+def tool_cloud_motion(assembly: "Assembly", index: int, X_W_cloud: dict) -> np.ndarray:
+    """(M,H,4,4): for object–object segment ``index``, the rigid motion taking its tool's observed cloud to where
+    it is at each waypoint, X_WA(h) · X_WA(observed)⁻¹ with X_WA(h) = X_WE(h) · X_AE⁻¹ (its last waypoint: where
+    the segment leaves the tool, e.g. the bowl placed on the plate)."""
+    seg = assembly.segments[index]
+    X_WA = assembly.X_WE[index] @ np.linalg.inv(assembly.grasps[seg.tool])[:, None]
+    return X_WA @ np.linalg.inv(_as_h(X_W_cloud[seg.tool]))
+
+
 def segment_targets(segments: list[Segment], X_WO: dict) -> tuple[list[np.ndarray], dict]:
     """The TCP targets X_WE (M,H,4,4) of every segment, and the grasps used (tool -> (M,4,4)).
 

@@ -95,18 +95,14 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     for seg, q in zip(assembly.segments, assembly.q):
         excl_conn.append((held,) if held else ())
         H = q.shape[1]
-        Q = q.reshape(-1, kin.num_joints)
-        if seg.kind == AGENT_OBJECT:
-            d = _clearance(kin, spheres, scene, Q, (seg.tool,)).reshape(M, H)
-            c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
-        else:
-            d = _clearance(kin, spheres, scene, Q, (seg.tool, seg.target)).reshape(M, H)
-            c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
-            k = max(H - params.settle_waypoints, 0)
-            if k:  # the target too, before the tool settles on it
-                d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, k)
-                c[:, :k] = np.maximum(c[:, :k], np.maximum(0.0, params.target_safe_distance - d_t)
-                                      / params.target_safe_distance)
+        exclude = (seg.tool,) if seg.kind == AGENT_OBJECT else (seg.tool, seg.target)
+        d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
+        c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
+        k = max(H - params.settle_waypoints, 0) if seg.kind != AGENT_OBJECT else 0
+        if k:  # an object–object target too, before the tool settles on it
+            d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, k)
+            c[:, :k] = np.maximum(c[:, :k], np.maximum(0.0, params.target_safe_distance - d_t)
+                                  / params.target_safe_distance)
         coll.append(c)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool

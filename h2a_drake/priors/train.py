@@ -140,13 +140,13 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> str | None:
     return None
 
 
-#: training settings that may change on resume (extend a run, change logging)
 def balanced_row_weights(groups: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
     """Per-row draw weights (S,) under which every group is drawn equally often, and the groups' sizes."""
     _, inverse, counts = np.unique(np.asarray(groups), return_inverse=True, return_counts=True)
     return torch.from_numpy(1.0 / counts[inverse.ravel()]).double(), counts
 
 
+#: training settings that may change on resume (extend a run, change logging)
 RESUMABLE = ("steps", "checkpoint_every", "eval_every", "device", "num_threads")
 
 

@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from h2a_drake.errors import H2AError
-from h2a_drake.planning.assembly import AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble
+from h2a_drake.planning.assembly import (AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble,
+                                        tool_cloud_motion)
 from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, score
 from h2a_drake.steering.smc import SteeringParams, rejection_sample, steer
 
@@ -338,12 +339,11 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
     total = np.zeros(M)
     n = 0
     moved: dict = {}  # object -> (M,4,4): its observed cloud -> where an earlier segment left it
-    for seg, X in zip(assembly.segments, assembly.X_WE):
+    for index, seg in enumerate(assembly.segments):
         if seg.kind != OBJECT_OBJECT:
             continue
-        X_WA = X @ np.linalg.inv(assembly.grasps[seg.tool])[:, None]  # (M,H,4,4) tool cloud frame
-        T_tool = X_WA @ np.linalg.inv(_h(X_W_cloud[seg.tool]))  # observed tool points -> at waypoint h
-        H = X.shape[1]
+        T_tool = tool_cloud_motion(assembly, index, X_W_cloud)  # observed tool points -> at waypoint h
+        H = T_tool.shape[1]
         k = max(H - params.settle_waypoints, 0)
         P, Q = object_clouds.get(seg.tool), object_clouds.get(seg.target)
         if k and P is not None and Q is not None and len(P) and len(Q):
@@ -358,10 +358,6 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             n += 1
         moved[seg.tool] = T_tool[:, -1]
     return total / max(n, 1)
-
-
-def _h(X) -> np.ndarray:
-    return X.GetAsMatrix4() if hasattr(X, "GetAsMatrix4") else np.asarray(X, float)
 
 
 @dc.dataclass

@@ -14,7 +14,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.perception import PointCloud
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from h2a_drake.planning.assembly import AGENT_OBJECT
+from h2a_drake.planning.assembly import AGENT_OBJECT, tool_cloud_motion
 from h2a_drake.planning.kinematics import ik_dls, pose_error, rotation_log
 from h2a_drake.planning.phases import PhaseRequest
 from h2a_drake.planning.score import ScoreParams
@@ -253,8 +253,7 @@ class Steering(LeafSystem):
         # Objects placed by an object-object segment lie where it left them for every later phase: the
         # transform of the observed cloud to there, X_WA(H) · X_WA(observed)⁻¹, X_WA(H) = X_WE(H) · X_AE⁻¹.
         moved: dict = {}
-        a = result.assembly
-        for seg, q_seg, X_WE in zip(result.segments, qs, a.X_WE):
+        for index, (seg, q_seg) in enumerate(zip(result.segments, qs)):
             now = dict(moved) or None
             if seg.kind == AGENT_OBJECT:
                 out.append(PhaseRequest(f"reach_{seg.tool}", "free", q_seg[:1], hand_width=p.open_width, moved=now))
@@ -276,8 +275,7 @@ class Steering(LeafSystem):
                                         robot_check_until=len(q_seg) - 1 - ScoreParams().settle_waypoints,
                                         moved=now))
                 if X_W_cloud and seg.tool in X_W_cloud:
-                    X_WA_end = X_WE[0, -1] @ np.linalg.inv(a.grasps[seg.tool][0])
-                    moved[seg.tool] = X_WA_end @ np.linalg.inv(np.asarray(X_W_cloud[seg.tool], float))
+                    moved[seg.tool] = tool_cloud_motion(result.assembly, index, X_W_cloud)[0, -1]
                 if self._releases.get(seg.name, True):
                     back = self._cartesian(q_seg[-1], np.array([0.0, 0.0, -p.retreat_distance]),
                                            np.array([0.0, 0.0, 0.03]))
