@@ -53,8 +53,14 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     print("| prior | " + " | ".join(OBJECTS) + " |")
     print("|---" * (len(OBJECTS) + 1) + "|")
+    from h2a_drake.errors import H2AError
+
     for path in args.priors:
-        r = grasp_quality(path, samples=args.samples, seed=args.seed)
+        try:
+            r = grasp_quality(path, samples=args.samples, seed=args.seed)
+        except H2AError as e:
+            print(f"bench_grasp_prior: {e}", file=sys.stderr)
+            return 2
         print(f"| {path} | " + " | ".join(f"{r[o][0]:.2f} ({r[o][1]:.2f})" for o in OBJECTS) + " |")
     print("cells: share of sampled grasps whose hold quality > 0.8 (median quality)")
     return 0
