@@ -188,3 +188,51 @@ def test_a_toppra_timing_that_overshoots_the_path_is_clipped_to_its_end():
     assert (timed.start_time(), timed.end_time()) == (0.0, 2.0)
     np.testing.assert_allclose(timed.vector_values(np.array([0.0, 1.0, 2.0, 2.0 + 1e-12])),
                                [[0.0, 0.5, 1.0, 1.0], [0.0, 1.0, 2.0, 2.0]], atol=1e-8)
+
+
+def test_held_finger_width_is_the_tools_width_between_the_pads():
+    from h2a_drake.planning.phases import HELD_WIDTH_MARGIN, held_finger_width
+
+    rng = np.random.default_rng(0)
+    box = rng.uniform((-0.03, -0.02, -0.05), (0.03, 0.02, 0.03), (2000, 3))  # a 4 cm wide box between the pads
+    assert held_finger_width(box, 0.08) == pytest.approx(0.04 + HELD_WIDTH_MARGIN, abs=0.003)
+    # off-centre by 1 cm: the fingers close symmetrically, so the farther side sets the width
+    assert held_finger_width(box + [0, 0.01, 0], 0.08) == pytest.approx(0.06 + HELD_WIDTH_MARGIN, abs=0.003)
+    # points beyond the pads (a handle sticking out along x, the body far below) do not count
+    far = np.vstack([box, rng.uniform((0.05, -0.06, -0.01), (0.08, 0.06, 0.01), (500, 3))])
+    assert held_finger_width(far, 0.08) == pytest.approx(held_finger_width(box, 0.08), abs=1e-3)
+    assert held_finger_width(box * [1, 3, 1], 0.08) == 0.08  # wider than the hand opens: the open width
+    assert held_finger_width(box + [0, 0, 0.2], 0.08) == 0.08  # nothing between the pads: open
+
+
+def test_a_held_tool_is_planned_with_the_fingers_where_they_hold_it(monkeypatch):
+    import h2a_drake.planning.phases as phases
+
+    # Lowering a narrow tool beside an obstacle that the open fingers would touch: with the fingers standing
+    # at the held width (2.4 cm apart) the path is clear; the same points 2 cm nearer collide either way.
+    world = build_collision_world(np.zeros((0, 3)))
+    ctx = world.checker.UpdatePositions(world.full_q(Q_B))
+    X_WE = world.plant.CalcRelativeTransform(ctx, world.plant.world_frame(), world.handles.ee_frame)
+    rng = np.random.default_rng(1)
+
+    def in_W(points_E):
+        return X_WE.multiply(np.asarray(points_E).T).T
+
+    tool = in_W(rng.uniform((-0.01, -0.01, -0.06), (0.01, 0.01, 0.02), (800, 3)))  # 2 cm wide, between the pads
+    post_E = np.array([0.0, 0.058, 0.0])  # beside the left finger's outer face at the open width
+    q_end = Q_B.copy()
+    q_end[3] += 0.01
+    path = np.linspace(Q_B, q_end, 3)
+
+    def plan(post_offset_y, fingers_open):
+        post = in_W(post_E + [0, post_offset_y, 0] + rng.uniform(-0.004, 0.004, (300, 3)))
+        cache = WorldCache(post, {"tool": tool}, CollisionWorldParams())
+        req = PhaseRequest("lower", "interaction", path, hand_width=-0.03, exclude=("tool",), attached="tool")
+        with monkeypatch.context() as m:
+            if fingers_open:  # the planning model as it was: the fingers at the open width, whatever they hold
+                m.setattr(phases, "held_finger_width", lambda points, open_width, robot="panda": open_width)
+            return plan_phases(cache, Q_B, [req])
+
+    assert plan(0.0, fingers_open=True).failed_constraint == "collision"
+    assert plan(0.0, fingers_open=False).success
+    assert plan(-0.03, fingers_open=False).failed_constraint == "collision"

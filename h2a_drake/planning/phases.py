@@ -8,6 +8,11 @@ A :class:`PhaseRequest` list is planned in order from the current configuration:
   path through the waypoints (or rest-to-rest per stretch, with ``smooth=False`` or when that fails), in a world where the objects touched on purpose are no obstacles (``exclude``) and a grasped tool
   rides on the hand (``attached_points_E``).
 
+While a tool is held, the planning model's fingers stand where they close on it
+(:func:`held_finger_width`), not at the open width: PrepareTable's fingers around the 4 cm cookie box stood
+2 cm wider on each side than the real ones and ran into the bowl they were lowering the box into (2.4 cm
+clear on the ground-truth geometry).
+
 Every phase's timed samples are checked densely against its world; the first that fails ends the plan with
 a :class:`PlanResult` naming the phase and the constraint, unless the phase has a ``fallback`` request,
 which is then planned in its place.
@@ -125,11 +130,12 @@ class WorldCache:
         self._worlds: dict = {}
 
     def get(self, exclude: tuple[str, ...] = (), attached_E: np.ndarray | None = None, key_extra=None,
-            moved: dict | None = None) -> CollisionWorld:
+            moved: dict | None = None, finger_width: float | None = None) -> CollisionWorld:
         """The world of the scene and every object not excluded, each ``moved`` object's cloud where it was put
-        (see :attr:`PhaseRequest.moved`)."""
+        (see :attr:`PhaseRequest.moved`), the fingers held ``finger_width`` apart (None: the params' width)."""
         moved = {k: np.asarray(v, float) for k, v in (moved or {}).items() if k in self.objects and k not in exclude}
-        key = (tuple(sorted(exclude)), key_extra,
+        params = self.params if finger_width is None else dc.replace(self.params, finger_width=float(finger_width))
+        key = (tuple(sorted(exclude)), key_extra, round(params.finger_width, 5),
                tuple((k, np.round(moved[k], 6).tobytes()) for k in sorted(moved)))
         if key not in self._worlds:
             def placed(k, v):
@@ -137,9 +143,35 @@ class WorldCache:
                 return v if T is None else v @ T[:3, :3].T + T[:3, 3]
 
             pts = [self.scene] + [placed(k, v) for k, v in self.objects.items() if k not in exclude]
-            self._worlds[key] = build_collision_world(np.vstack(pts), self.params, X_WBase=self.X_WBase,
+            self._worlds[key] = build_collision_world(np.vstack(pts), params, X_WBase=self.X_WBase,
                                                       attached_points_E=attached_E, robot=self.robot)
         return self._worlds[key]
+
+
+#: Clearance added to a held opening (the pads' compliance, the cloud's noise), m, and how far beyond the pads
+#: (along x and z in E) points still count as between them (a sparse cloud), m.
+HELD_WIDTH_MARGIN, PAD_WINDOW_MARGIN = 0.004, 0.005
+
+
+def held_finger_width(points_E: np.ndarray, open_width: float, robot: str = "panda") -> float:
+    """The finger opening that holds a tool whose cloud is ``points_E`` (N,3) in the TCP frame E (+y the
+    closing axis, origin between the pads): twice the 95th percentile of |y| among the points between the
+    robot's hand's pads (its :class:`~h2a_drake.grasping.hands.FingerGeometry` ``pad_x``, ``pad_z``, grown
+    by :data:`PAD_WINDOW_MARGIN`), plus :data:`HELD_WIDTH_MARGIN`, at most ``open_width``. Fingers close
+    symmetrically, so an off-centre tool is held at the width of its farther side. Fewer than 3 points
+    between the pads (the grasp holds nothing there): ``open_width``."""
+    from h2a_drake.grasping.hands import get_hand
+    from h2a_drake.robots.kinds import hand_of
+
+    g = get_hand(hand_of(robot)).geometry
+    P = np.asarray(points_E, float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    between = (np.abs(P[:, 0]) <= g.pad_x + PAD_WINDOW_MARGIN) & \
+        (P[:, 2] >= g.pad_z[0] - PAD_WINDOW_MARGIN) & (P[:, 2] <= g.pad_z[1] + PAD_WINDOW_MARGIN)
+    if between.sum() < 3:
+        return float(open_width)
+    w = 2.0 * float(np.quantile(np.abs(P[between, 1]), 0.95)) + HELD_WIDTH_MARGIN
+    return float(np.clip(w, 0.0, open_width))
 
 
 def _tool_in_tcp(world: CollisionWorld, q_grasp: np.ndarray, points_W: np.ndarray) -> np.ndarray:
@@ -165,8 +197,9 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
         attached_E = grasp[ph.attached]
     carried = (ph.attached,) if ph.attached else ()
     excl = tuple(ph.exclude) + carried
+    fingers = None if attached_E is None else held_finger_width(attached_E, cache.params.finger_width, cache.robot)
     # The free-space connection (or the whole free phase): every object an obstacle but the carried one.
-    world_free = cache.get(carried, attached_E, ph.attached, ph.moved)
+    world_free = cache.get(carried, attached_E, ph.attached, ph.moved, fingers)
     target = ph.waypoints[-1] if ph.kind == "free" else ph.waypoints[0]
     via = list(ph.waypoints[:-1]) if ph.kind == "free" else []
     if np.max(np.abs(target - q_cur)) > 1e-6 or via:
@@ -178,7 +211,7 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
                              r.method, r.min_distance_m))
         q_cur = r.q[-1]
     if ph.kind == "interaction" and len(ph.waypoints) > 1:
-        world = cache.get(excl, attached_E, ph.attached, ph.moved)
+        world = cache.get(excl, attached_E, ph.attached, ph.moved, fingers)
         lo, hi = world.joint_limits()
         if np.any(ph.waypoints < lo - 1e-9) or np.any(ph.waypoints > hi + 1e-9):
             return PlanResult(False, f"phase {ph.name}: a waypoint violates the joint limits", done + out, ph.name,
@@ -196,7 +229,7 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
                               "collision")
         if ph.robot_exclude is not None and set(ph.robot_exclude) | set(carried) != set(excl):
             # The robot alone (no tool riding on it) against what only the tool may touch.
-            robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only", ph.moved)
+            robot_world = cache.get(tuple(ph.robot_exclude) + carried, None, "robot only", ph.moved, fingers)
             arm = world.arm_q(Qf)
             n = len(arm)
             if ph.robot_check_until is not None and ph.robot_check_until < len(ph.waypoints) - 1:
