@@ -123,3 +123,29 @@ def test_agent_object_augmentation_is_exact():
         R, t = Xae[..., :3, :3], Xae[..., :3, 3]
         return (P.double()[:, None] - t[:, :, None]) @ R
     torch.testing.assert_close(in_E(X2, A2), in_E(X, P_A), atol=1e-5, rtol=0)
+
+
+def test_origin_jitter_moves_each_frame_on_its_own_and_keeps_the_physics():
+    rng = np.random.default_rng(5)
+    s = [synthetic_object_object(rng, 40) for _ in range(64)]
+    P_A = torch.tensor(np.stack([x["P_A"] for x in s]))
+    P_B = torch.tensor(np.stack([x["P_B"] for x in s]))
+    X = torch.tensor(np.stack([x["X_BA"][:16] for x in s]))
+    cfg = AugmentConfig(rotation="yaw", target_rotation="shared", origin_jitter_m=0.02)
+    A2, B2, X2 = augment("object_object", P_A, P_B, X, cfg, torch.Generator().manual_seed(0))
+    for h in (0, 15):
+        before = _pairwise(P_A.double() @ X[:, h, :3, :3].transpose(1, 2) + X[:, None, h, :3, 3], P_B)
+        after = _pairwise(A2.double() @ X2[:, h, :3, :3].transpose(1, 2) + X2[:, None, h, :3, 3], B2)
+        torch.testing.assert_close(after, before, atol=1e-5, rtol=0)
+    # the clouds' centres move horizontally by ~2 cm per axis, A and B independently; heights keep
+    cA, cB = A2.double().mean(1), B2.double().mean(1)
+    zA0, zB0 = P_A.double().mean(1)[:, 2], P_B.double().mean(1)[:, 2]
+    torch.testing.assert_close(cA[:, 2], zA0, atol=1e-6, rtol=0)
+    torch.testing.assert_close(cB[:, 2], zB0, atol=1e-6, rtol=0)
+    # with a shared yaw and no jitter A's and B's centres turn together; the jitter decorrelates them
+    sep = torch.linalg.norm(cA[:, :2] - cB[:, :2], dim=1)
+    rel0 = torch.linalg.norm(P_A.double().mean(1)[:, :2] - P_B.double().mean(1)[:, :2], dim=1)
+    spread = (sep - rel0).abs()
+    assert 0.01 < float(spread.mean()) < 0.05
+    with pytest.raises(H2AError, match="origin_jitter_m"):
+        AugmentConfig(origin_jitter_m=-0.01).validate()

@@ -232,20 +232,29 @@ class AugmentConfig:
     frames), ``none`` keeps B as recorded. Rotating B about a rotationally symmetric target makes every
     approach direction equally likely (more diverse particles for steering, but a min-of-K score against the
     recorded direction then measures that spread too).
+
+    ``origin_jitter_m`` (object_object only) shifts the origins of A and B *independently* and horizontally,
+    after the rotation: Y_A <- Y_A T(d_A), Y_B <- Y_B T(d_B), d = (dx, dy, 0), dx, dy ~ N(0, origin_jitter_m^2).
+    A cloud frame's x, y is its cloud's centroid, which leans towards the cameras that saw it: 1.5 cm for the
+    mug tree in the single-camera demos, in a direction that changes with the demo's viewpoint, and 0.1 cm in
+    the robot's three fused cameras. Without the jitter a prior learns the hang relative to that leaning
+    origin; with it, the origin carries no information, and the prior has to place the tool from the clouds'
+    shapes (where the branch and the handle are), which the robot's cameras see as the demo camera did.
     """
 
     rotation: str = "yaw"              # tool / object frame A: "none" | "yaw" | "so3"
     target_rotation: str = "yaw"       # target frame B: "none" | "yaw" | "so3" | "shared"
     yaw_range_deg: float = 180.0       # yaw ~ U(-range, range)
     translation_std: float = 0.0       # metres, frame-origin shift (A, and B unless target_rotation is none)
+    origin_jitter_m: float = 0.0       # metres, independent horizontal origin shifts of A and B (object_object)
 
     def validate(self) -> None:
         if self.rotation not in ("none", "yaw", "so3"):
             raise H2AError(f"augment.rotation must be none, yaw or so3, got {self.rotation!r}")
         if self.target_rotation not in ("none", "yaw", "so3", "shared"):
             raise H2AError(f"augment.target_rotation must be none, yaw, so3 or shared, got {self.target_rotation!r}")
-        if self.translation_std < 0 or self.yaw_range_deg < 0:
-            raise H2AError("augment.translation_std and augment.yaw_range_deg must be >= 0")
+        if self.translation_std < 0 or self.yaw_range_deg < 0 or self.origin_jitter_m < 0:
+            raise H2AError("augment.translation_std, augment.yaw_range_deg and augment.origin_jitter_m must be >= 0")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -267,6 +276,13 @@ def random_frames(n: int, cfg: AugmentConfig, generator: torch.Generator, rotati
     return Y
 
 
+def _horizontal_shifts(n: int, std: float, generator: torch.Generator) -> torch.Tensor:
+    """(n, 4, 4) pure translations (dx, dy, 0), dx, dy ~ N(0, std^2)."""
+    T = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+    T[:, :2, 3] = torch.randn(n, 2, generator=generator, dtype=torch.float64) * std
+    return T
+
+
 def _inv(Y: torch.Tensor) -> torch.Tensor:
     Ri = Y[..., :3, :3].transpose(-1, -2)
     out = torch.eye(4, dtype=Y.dtype).repeat(*Y.shape[:-2], 1, 1)
@@ -284,12 +300,12 @@ def augment(kind: str, P_A: torch.Tensor, P_B: torch.Tensor | None, X: torch.Ten
             generator: torch.Generator):
     """Batched exact augmentation. P_A (B, N, 3), P_B (B, N, 3) | None, X (B, H, 4, 4) float64.
     Returns (P_A', P_B', X')."""
-    if cfg.rotation == "none" and cfg.translation_std == 0 and (kind != "object_object" or cfg.target_rotation == "none"):
+    jitter = kind == "object_object" and cfg.origin_jitter_m > 0
+    if cfg.rotation == "none" and cfg.translation_std == 0 and not jitter and \
+            (kind != "object_object" or cfg.target_rotation == "none"):
         return P_A, P_B, X
     B = X.shape[0]
     Y_A = random_frames(B, cfg, generator)
-    Yi_A = _inv(Y_A)
-    P_A = _apply(Yi_A, P_A)
     if kind == "object_object":
         if cfg.target_rotation == "shared":
             Y_B = Y_A
@@ -297,6 +313,12 @@ def augment(kind: str, P_A: torch.Tensor, P_B: torch.Tensor | None, X: torch.Ten
             Y_B = torch.eye(4, dtype=torch.float64).repeat(B, 1, 1)
         else:
             Y_B = random_frames(B, cfg, generator, cfg.target_rotation)
+        if jitter:
+            Y_A, Y_B = Y_A @ _horizontal_shifts(B, cfg.origin_jitter_m, generator), \
+                Y_B @ _horizontal_shifts(B, cfg.origin_jitter_m, generator)
+    Yi_A = _inv(Y_A)
+    P_A = _apply(Yi_A, P_A)
+    if kind == "object_object":
         Yi_B = _inv(Y_B)
         P_B = _apply(Yi_B, P_B)
         X = Yi_B[:, None] @ X @ Y_A[:, None]
