@@ -95,3 +95,35 @@ def test_overlap_follows_a_target_moved_by_an_earlier_segment():
     (stayed,) = tool_target_overlap(stay, {"ring": clouds["ring"], "rod": clouds["rod"]}, X_W_cloud,
                                     OverlapTermParams())
     assert stayed > 0.1
+
+
+def test_the_settling_tail_is_where_the_tool_stays_near_its_final_pose():
+    from h2a_drake.planning.assembly import settling_tail, settling_tails, tool_cloud_motion
+
+    ring_W0 = np.array([0.5, 0.3, 0.2])
+    clouds = {"ring": _ring() + ring_W0, "rod": _rod()}
+    X_W_cloud = {"ring": _pose(ring_W0), "rod": np.eye(4)}
+    X_AE = _pose([0.0, 0.0, 0.05])
+    # Slid onto the branch over 10 waypoints, then lowered 1.5 cm over the last 6 onto it (a hang).
+    slide = np.c_[np.zeros(10), np.linspace(0.20, 0.085, 10), np.full(10, 0.015)]
+    lower = np.c_[np.zeros(6), np.full(6, 0.06), np.linspace(0.012, -0.0, 6)]
+    hang = np.vstack([slide, lower])
+    assembly = _assembly([hang], X_AE)
+    tail = settling_tails(assembly, X_W_cloud, clouds)[1][0]
+    assert tail.tolist() == [False] * 10 + [True] * 6
+    # The contact of the lowering is the intended rest: the overlap term leaves it out with the tail, and
+    # counts it with the last two waypoints only.
+    lowered_onto = hang.copy()
+    lowered_onto[10:, 2] = np.linspace(-0.010, -0.022, 6)  # the ring's top tube comes down onto the rod
+    a = _assembly([lowered_onto], X_AE)
+    tails = settling_tails(a, X_W_cloud, clouds)
+    assert tool_target_overlap(a, clouds, X_W_cloud, OverlapTermParams(), tails)[0] == 0.0
+    assert tool_target_overlap(a, clouds, X_W_cloud, OverlapTermParams())[0] > 0.0
+    # A tool that turns at the end (a cup tilted to pour) moves its corners by more than 2 cm: only the
+    # last settle_waypoints count as settling.
+    T = tool_cloud_motion(assembly, 1, X_W_cloud).copy()
+    for h, ang in zip(range(10, 16), np.linspace(0.0, 1.5, 6)):
+        c, s_ = np.cos(ang), np.sin(ang)
+        T[0, h, :3, :3] = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
+    tail = settling_tail(T, clouds["ring"], min_waypoints=2)[0]
+    assert tail.tolist() == [False] * 14 + [True] * 2

@@ -102,6 +102,49 @@ def tool_cloud_motion(assembly: "Assembly", index: int, X_W_cloud: dict) -> np.n
     return X_WA @ np.linalg.inv(_as_h(X_W_cloud[seg.tool]))
 
 
+#: How near its final pose (m, the farthest of its cloud's bounding-box corners) a tool must be, from some
+#: waypoint to the end, for those waypoints to count as settling on the target (see :func:`settling_tail`).
+SETTLE_DISTANCE = 0.02
+
+
+def settling_tail(T_tool: np.ndarray, points: np.ndarray | None, distance: float = SETTLE_DISTANCE,
+                  min_waypoints: int = 2) -> np.ndarray:
+    """(M,H) bool: the waypoints of an object–object segment where its tool settles on the target.
+
+    ``T_tool`` (M,H,4,4) is :func:`tool_cloud_motion`; ``points`` the tool's observed cloud (its bounding
+    box's corners are what is measured; None: the frame origin). The tail runs back from the last waypoint
+    for as long as every corner stays within ``distance`` of where it ends, and covers at least the last
+    ``min_waypoints``. There the tool is meant to touch its target (the handle lowered onto the branch, the
+    box into the bowl, the bowl onto the plate) and the hand holding it comes close too; before it, the tool
+    is on its way and contact is a collision. A fixed count of waypoints said where a hang lowered its
+    handle onto the branch no better than where a box had been over the bowl for six waypoints."""
+    T = np.asarray(T_tool, float)
+    M, H = T.shape[:2]
+    if points is None or len(points) == 0:
+        corners = np.zeros((1, 3))
+    else:
+        P = np.asarray(points, float).reshape(-1, 3)
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        corners = np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
+    c = np.einsum("mhij,nj->mhni", T[..., :3, :3], corners) + T[..., None, :3, 3]  # (M,H,8,3)
+    near = np.linalg.norm(c - c[:, -1:], axis=-1).max(axis=-1) <= distance  # (M,H)
+    tail = np.flip(np.cumprod(np.flip(near, axis=1), axis=1), axis=1).astype(bool)  # near from h to the end
+    tail[:, max(H - int(min_waypoints), 0):] = True
+    return tail
+
+
+def settling_tails(assembly: "Assembly", X_W_cloud: dict, clouds: dict | None, distance: float = SETTLE_DISTANCE,
+                   min_waypoints: int = 2) -> dict:
+    """{segment index: (M,H) bool :func:`settling_tail`} for every object–object segment of an assembly
+    (``clouds``: the observed object clouds, by name; a tool without one is measured at its frame origin)."""
+    out = {}
+    for index, seg in enumerate(assembly.segments):
+        if seg.kind == OBJECT_OBJECT and seg.tool in X_W_cloud:
+            out[index] = settling_tail(tool_cloud_motion(assembly, index, X_W_cloud), (clouds or {}).get(seg.tool),
+                                       distance, min_waypoints)
+    return out
+
+
 def segment_targets(segments: list[Segment], X_WO: dict) -> tuple[list[np.ndarray], dict]:
     """The TCP targets X_WE (M,H,4,4) of every segment, and the grasps used (tool -> (M,4,4)).
 

@@ -7,8 +7,9 @@ Terms, each (M,) and ≥ 0, combined as ``S = Σ_k w_k · term_k`` with the weig
   clearance is the robot spheres' distance to the cloud (the object a segment touches on purpose left out:
   the grasped object; an object–object segment's target is the tool's to touch, never the hand's or the
   arm's, so it stays in, with the smaller ``target_safe_distance`` (a pouring hand works just above the
-  bowl's rim), but for the last ``settle_waypoints``, where the tool settles on it and the hand holding it
-  comes close; the tool's own path into it is the overlap term's, see
+  bowl's rim), but where the tool settles on it and the hand holding it comes close (the segment's settling
+  tail, :func:`h2a_drake.planning.assembly.settling_tail`; without tails, the last ``settle_waypoints``);
+  the tool's own path into it is the overlap term's, see
   :func:`h2a_drake.steering.compose.tool_target_overlap`);
 - ``joint_limit``: mean hinge of each joint's distance to its nearer limit below ``limit_margin`` (a fraction
   of the joint's range);
@@ -25,7 +26,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from h2a_drake.planning.assembly import AGENT_OBJECT, Assembly
+from h2a_drake.planning.assembly import AGENT_OBJECT, SETTLE_DISTANCE, Assembly
 from h2a_drake.planning.distance_field import RobotSpheres, SceneClearance
 from h2a_drake.planning.kinematics import BatchedKinematics
 
@@ -45,9 +46,11 @@ class ScoreParams:
     target_safe_distance: float = 0.005  # m: the hand and arm from an object–object segment's target
     limit_margin: float = 0.05  # fraction of each joint's range
     connection_samples: int = 12
-    #: The last waypoints of an object–object segment, where the tool settles on its target (the bowl on the
-    #: plate, the handle on the branch): the hand may come close to the target there.
+    #: Where an object–object segment's tool settles on its target (the bowl on the plate, the handle on the
+    #: branch) the hand may come close to the target: the waypoints from which the tool stays within
+    #: ``settle_distance`` of its final pose, and at least the last ``settle_waypoints``.
     settle_waypoints: int = SETTLE_WAYPOINTS
+    settle_distance: float = SETTLE_DISTANCE
 
     def weights(self) -> dict:
         return {"ik": self.w_ik, "collision": self.w_collision, "joint_limit": self.w_joint_limit,
@@ -81,8 +84,10 @@ def _clearance(kin: BatchedKinematics, spheres: RobotSpheres, scene: SceneCleara
 
 
 def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, scene: SceneClearance,
-          params: ScoreParams | None = None) -> Scores:
-    """S for every particle of an assembly (see the module docstring)."""
+          params: ScoreParams | None = None, tails: dict | None = None) -> Scores:
+    """S for every particle of an assembly (see the module docstring). ``tails``: {segment index: (M,H) bool}
+    settling tails (:func:`h2a_drake.planning.assembly.settling_tails`); a segment without one settles over its
+    last ``settle_waypoints``."""
     params = params or ScoreParams()
     M = assembly.num_particles
     # IK residual.
@@ -92,17 +97,19 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     coll = []
     held: str | None = None
     excl_conn = []
-    for seg, q in zip(assembly.segments, assembly.q):
+    for index, (seg, q) in enumerate(zip(assembly.segments, assembly.q)):
         excl_conn.append((held,) if held else ())
         H = q.shape[1]
         exclude = (seg.tool,) if seg.kind == AGENT_OBJECT else (seg.tool, seg.target)
         d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
         c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
-        k = max(H - params.settle_waypoints, 0) if seg.kind != AGENT_OBJECT else 0
-        if k:  # an object–object target too, before the tool settles on it
-            d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, k)
-            c[:, :k] = np.maximum(c[:, :k], np.maximum(0.0, params.target_safe_distance - d_t)
-                                  / params.target_safe_distance)
+        if seg.kind != AGENT_OBJECT:  # an object–object target too, before the tool settles on it
+            before = ~tails[index] if tails and index in tails else \
+                np.arange(H)[None].repeat(M, 0) < H - params.settle_waypoints
+            if before.any():
+                d_t = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, H)
+                c = np.where(before, np.maximum(c, np.maximum(0.0, params.target_safe_distance - d_t)
+                                                / params.target_safe_distance), c)
         coll.append(c)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool

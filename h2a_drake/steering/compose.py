@@ -23,7 +23,7 @@ import torch
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.assembly import (AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble,
-                                        tool_cloud_motion)
+                                        settling_tails, tool_cloud_motion)
 from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, score
 from h2a_drake.steering.smc import SteeringParams, rejection_sample, steer
 
@@ -109,14 +109,16 @@ class CompositionProblem:
     def evaluate(self, x0s) -> tuple[Assembly, Scores]:
         segments, _ = self.segments(x0s)
         assembly = assemble(segments, self.X_W_cloud, self.kin, self.q_start, self.assembly_params)
-        scores = score(assembly, self.kin, self.spheres, self.scene, self.score_params)
+        sp = self.score_params
+        tails = settling_tails(assembly, self.X_W_cloud, self.object_clouds, sp.settle_distance, sp.settle_waypoints)
+        scores = score(assembly, self.kin, self.spheres, self.scene, sp, tails)
         if self.object_clouds:
             miss = grasp_miss(assembly, self.object_clouds, self.grasp)
             scores.terms["grasp"] = miss
             scores.weights["grasp"] = self.grasp.weight
             scores.total = scores.total + self.grasp.weight * miss
             if any(ph.kind == OBJECT_OBJECT for ph in self.phases):
-                overlap = tool_target_overlap(assembly, self.object_clouds, self.X_W_cloud, self.overlap)
+                overlap = tool_target_overlap(assembly, self.object_clouds, self.X_W_cloud, self.overlap, tails)
                 scores.terms["overlap"] = overlap
                 scores.weights["overlap"] = self.overlap.weight
                 scores.total = scores.total + self.overlap.weight * overlap
@@ -312,9 +314,9 @@ class OverlapTermParams:
     Judged on the observed clouds: the tool's cloud (at most ``max_tool_points`` of it, a fixed subset) is
     carried along X_WA(h) = X_WE(h)·X_AE⁻¹, and a tool point within ``touch`` of a target point (the target
     where earlier segments put it) is in contact. A waypoint's overlap is ``min(1, n_close /
-    points_for_overlap)``; the term is the mean over the segment's waypoints except the last
-    ``settle_waypoints``, where the tool is meant to come to rest on or in the target (the bowl on the plate,
-    the handle on the branch)."""
+    points_for_overlap)``; the term is the mean over the segment's waypoints before its settling tail, where the
+    tool is meant to come to rest on or in the target (the bowl on the plate, the handle on the branch; see
+    :func:`~h2a_drake.planning.assembly.settling_tail`; at least the last ``settle_waypoints``)."""
 
     weight: float = 2.0
     touch: float = 0.005  # m; the clouds' voxel is 5 mm
@@ -330,9 +332,11 @@ def _fixed_subset(P: np.ndarray, n: int) -> np.ndarray:
 
 
 def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict,
-                        params: OverlapTermParams) -> np.ndarray:
-    """(M,) in [0, 1]: the mean fraction of an object–object segment's waypoints (the settling ones left out)
-    at which the tool's cloud runs into the target's (see :class:`OverlapTermParams`)."""
+                        params: OverlapTermParams, tails: dict | None = None) -> np.ndarray:
+    """(M,) in [0, 1]: the mean fraction of an object–object segment's waypoints (its settling tail left out:
+    ``tails`` {segment index: (M,H) bool}, :func:`~h2a_drake.planning.assembly.settling_tails`; without one,
+    the last ``settle_waypoints``) at which the tool's cloud runs into the target's (see
+    :class:`OverlapTermParams`)."""
     from scipy.spatial import cKDTree
 
     M = assembly.num_particles
@@ -344,7 +348,9 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             continue
         T_tool = tool_cloud_motion(assembly, index, X_W_cloud)  # observed tool points -> at waypoint h
         H = T_tool.shape[1]
-        k = max(H - params.settle_waypoints, 0)
+        before = ~tails[index] if tails and index in tails else \
+            np.arange(H)[None].repeat(M, 0) < H - params.settle_waypoints  # (M,H)
+        k = int(before.sum(axis=1).max())  # the tail is a suffix, so the waypoints before it are a prefix
         P, Q = object_clouds.get(seg.tool), object_clouds.get(seg.target)
         if k and P is not None and Q is not None and len(P) and len(Q):
             P = _fixed_subset(np.asarray(P, float), params.max_tool_points)
@@ -354,7 +360,9 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             pts = np.einsum("mhij,nj->mhni", T[..., :3, :3], P) + T[..., None, :3, 3]  # (M,k,N,3)
             d, _ = cKDTree(np.asarray(Q, float)).query(pts.reshape(-1, 3), distance_upper_bound=params.touch)
             close = np.isfinite(d).reshape(M, k, -1).sum(axis=2)
-            total += np.minimum(1.0, close / params.points_for_overlap).mean(axis=1)
+            w = before[:, :k]
+            per = np.minimum(1.0, close / params.points_for_overlap) * w
+            total += per.sum(axis=1) / np.maximum(w.sum(axis=1), 1)
             n += 1
         moved[seg.tool] = T_tool[:, -1]
     return total / max(n, 1)

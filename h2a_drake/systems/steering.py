@@ -14,7 +14,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.perception import PointCloud
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from h2a_drake.planning.assembly import AGENT_OBJECT, tool_cloud_motion
+from h2a_drake.planning.assembly import AGENT_OBJECT, settling_tails, tool_cloud_motion
 from h2a_drake.planning.kinematics import ik_dls, pose_error, rotation_log
 from h2a_drake.planning.phases import PhaseRequest
 from h2a_drake.planning.score import ScoreParams
@@ -161,7 +161,7 @@ class Steering(LeafSystem):
 
             publish_clouds(self._meshcat, scene, objects)
             self.particle_paths = publish_particles(self._meshcat, history)
-        requests = self.requests(result, q, prior_set.X_W_cloud)
+        requests = self.requests(result, q, prior_set.X_W_cloud, objects)
         planning, planning_scene = self.planning_clouds(prior_set, scene, objects)
         summary = {
             "ready": True,
@@ -242,11 +242,16 @@ class Steering(LeafSystem):
         Q[-1] = q_to
         return np.vstack([q_from[None], Q])
 
-    def requests(self, result: CompositionResult, q_start: np.ndarray, X_W_cloud: dict | None = None
-                 ) -> list[PhaseRequest]:
+    def requests(self, result: CompositionResult, q_start: np.ndarray, X_W_cloud: dict | None = None,
+                 object_clouds: dict | None = None) -> list[PhaseRequest]:
         """The chosen composition as the trajectory optimiser's phases (``X_W_cloud``: the objects' observed
-        cloud frames, to place the clouds of objects it moves; None: they stay where they were seen)."""
+        cloud frames, to place the clouds of objects it moves; None: they stay where they were seen). The hand
+        is kept off an object–object target up to the segment's settling tail (measured on the tool's
+        ``object_clouds``; without frames, the last ``settle_waypoints``)."""
         p = self._params
+        sp = ScoreParams()
+        tails = settling_tails(result.assembly, X_W_cloud, object_clouds, sp.settle_distance,
+                               sp.settle_waypoints) if X_W_cloud else {}
         out: list[PhaseRequest] = []
         held, q_last = None, np.asarray(q_start, float)
         qs = [q[0] for q in result.assembly.q]  # (H,n) per segment
@@ -272,7 +277,8 @@ class Steering(LeafSystem):
                                         attached=held, fallback=free, moved=now))
                 out.append(PhaseRequest(f"{seg.name}", "interaction", q_seg, hand_width=p.close_width,
                                         exclude=(seg.tool, seg.target), robot_exclude=(seg.tool,), attached=held,
-                                        robot_check_until=len(q_seg) - 1 - ScoreParams().settle_waypoints,
+                                        robot_check_until=(int(np.argmax(tails[index][0])) if index in tails
+                                                           else len(q_seg) - sp.settle_waypoints) - 1,
                                         moved=now))
                 if X_W_cloud and seg.tool in X_W_cloud:
                     moved[seg.tool] = tool_cloud_motion(result.assembly, index, X_W_cloud)[0, -1]
