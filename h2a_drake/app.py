@@ -152,6 +152,7 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     builder.Connect(steering.GetOutputPort("planning_object_clouds"), kto.GetInputPort("object_clouds"))
     builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), kto.GetInputPort(ports.ARM_STATE_ESTIMATED))
     builder.Connect(steering.GetOutputPort("plan_request"), kto.GetInputPort("plan_request"))
+    builder.Connect(steering.GetOutputPort("plan_alternatives"), kto.GetInputPort("plan_alternatives"))
 
     to_exec = builder.AddNamedSystem("plan_to_execution", _PlanToExecution(scenario.robot.hand_open_width))
     builder.Connect(kto.GetOutputPort("plan"), to_exec.get_input_port())
@@ -264,10 +265,14 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
         kto = systems["trajectory_optimizer"]
         plan = kto.GetOutputPort("plan").Eval(kto.GetMyContextFromRoot(root))
         n_assemblies = int(steering_out.get("num_assemblies", 0))
+        # Which composition the optimiser planned (0: steering's choice; k: its k-th alternative, after the
+        # ones before it were refused, with their reasons).
+        steering_out = {**steering_out, "planned_candidate": int(plan.candidate), "refused_plans": list(plan.refused)}
         if not plan.success:
             reason = {"stage": "trajectory_optimizer", "phase": plan.failed_phase,
                       "constraint": plan.failed_constraint, "reason": plan.reason,
-                      "composition_feasible": steering_out.get("feasible")}
+                      "composition_feasible": steering_out.get("feasible"),
+                      "alternatives_refused": len(plan.refused)}
             return _failed(scenario, seed, config, reason, planning_time, n_assemblies, steering_out)
         from h2a_drake.execution.plan import plan_from_phases
 

@@ -92,6 +92,10 @@ class PlanResult:
     phases: list[PhasePlan]
     failed_phase: str = ""
     failed_constraint: str = ""
+    #: Which composition this plan is of: 0 the requested one, k the k-th alternative tried after it failed.
+    candidate: int = 0
+    #: The failure reasons of the compositions tried before this one (or before giving up), in order.
+    refused: list = dc.field(default_factory=list)
 
     def joint_trajectory(self) -> PiecewisePolynomial | None:
         """All phases back to back as one first-order-hold trajectory of the robot's chain."""

@@ -380,6 +380,9 @@ class CompositionResult:
     wall_time_s: float
     history: list  # steering: per-step score summaries (for views)
     final_scores: np.ndarray  # (M,) of all final particles
+    #: The next compositions to plan when the chosen one fails in the trajectory optimiser, best first
+    #: (see :attr:`ComposeParams.plan_candidates`); each with no alternatives of its own.
+    alternatives: list = dc.field(default_factory=list)
 
 
 @dc.dataclass
@@ -388,6 +391,11 @@ class ComposeParams:
     steering: SteeringParams = dc.field(default_factory=SteeringParams)
     feasible_cost: float = 0.5  # a composition is feasible when its weighted cost is below this
     rejection_batch: int = 64
+    #: Compositions handed to the trajectory optimiser, tried in order until one plans: the chosen one, then
+    #: the next distinct particles (steering: by final score; rejection: the next accepted samples, then by
+    #: score). S is a cheap proxy of the planner's checks (2 cm distance-field cells against its 5 mm
+    #: voxels), so its best particle is sometimes refused where the runner-up plans.
+    plan_candidates: int = 3
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
@@ -410,19 +418,45 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
                                                         result.scores, [])
     else:
         raise H2AError(f"unknown composition method {params.method!r} (steering or rejection)")
-    chosen = [x[best:best + 1] for x in xs]
-    segments, widths = problem.segments(chosen)
-    assembly, scores = problem.evaluate(chosen)
-    report = scores.particle_report(0)
-    return CompositionResult(
-        method=params.method,
-        success=bool(scores.total[0] <= params.feasible_cost),
-        segments=segments,
-        widths=[None if w is None else w[0] for w in widths],
-        assembly=assembly,
-        report=report,
-        num_evaluations=int(evaluations),
-        wall_time_s=time.perf_counter() - t0,
-        history=history,
-        final_scores=np.asarray(final_scores),
-    )
+    final_scores = np.asarray(final_scores, float)
+    order = _candidate_order(final_scores, best, result.accepted if params.method == "rejection" else None,
+                             params.plan_candidates)
+
+    def one(index: int) -> CompositionResult:
+        chosen = [x[index:index + 1] for x in xs]
+        segments, widths = problem.segments(chosen)
+        assembly, scores = problem.evaluate(chosen)
+        return CompositionResult(
+            method=params.method,
+            success=bool(scores.total[0] <= params.feasible_cost),
+            segments=segments,
+            widths=[None if w is None else w[0] for w in widths],
+            assembly=assembly,
+            report=scores.particle_report(0),
+            num_evaluations=int(evaluations),
+            wall_time_s=time.perf_counter() - t0,
+            history=history,
+            final_scores=final_scores,
+        )
+
+    out = one(order[0])
+    out.alternatives = [one(i) for i in order[1:]]
+    out.wall_time_s = time.perf_counter() - t0
+    return out
+
+
+def _candidate_order(scores: np.ndarray, best: int, accepted: np.ndarray | None, k: int) -> list[int]:
+    """Up to ``k`` particle indices, ``best`` first, then distinct ones (by score) in order of preference:
+    the accepted ones in sampling order (rejection), then by score; non-finite scores never."""
+    order = [int(best)]
+    seen = {round(float(scores[best]), 9)}
+    first = [] if accepted is None else list(np.flatnonzero(accepted))
+    rest = [int(i) for i in np.argsort(-scores, kind="stable")]
+    for i in first + rest:
+        if len(order) >= max(int(k), 1):
+            break
+        key = round(float(scores[i]), 9)
+        if np.isfinite(scores[i]) and key not in seen:
+            order.append(int(i))
+            seen.add(key)
+    return order

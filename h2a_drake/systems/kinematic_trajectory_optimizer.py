@@ -55,6 +55,7 @@ class KinematicTrajectoryOptimizer(LeafSystem):
         - object_clouds
         - arm.state_estimated
         - plan_request
+        - plan_alternatives
         output_ports:
         - plan
 
@@ -62,6 +63,9 @@ class KinematicTrajectoryOptimizer(LeafSystem):
     - ``object_clouds``: dict name -> (N,3) world-frame array of each task object (optional);
     - ``arm.state_estimated``: [q (n); v (n)] of the robot's chain (the Panda n = 7, TIAGo 11);
     - ``plan_request``: list of :class:`~h2a_drake.planning.phases.PhaseRequest`;
+    - ``plan_alternatives`` (optional): a list of such lists, planned in order when ``plan_request`` fails,
+      until one plans (the plan's ``candidate`` says which; ``refused`` the reasons of those before it); when
+      none does, the plan is ``plan_request``'s failure;
     - ``plan``: :class:`~h2a_drake.planning.phases.PlanResult` (``success=False``, reason "not planned yet"
       until the first event).
     """
@@ -76,6 +80,7 @@ class KinematicTrajectoryOptimizer(LeafSystem):
         self._dof = robot_dof(self._params.robot)
         self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * self._dof)
         self._request = self.DeclareAbstractInputPort("plan_request", AbstractValue.Make([]))
+        self._alternatives = self.DeclareAbstractInputPort("plan_alternatives", AbstractValue.Make([]))
         self._plan_index = self.DeclareAbstractState(
             AbstractValue.Make(PlanResult(False, "not planned yet", [])))
         self.DeclareStateOutputPort("plan", self._plan_index)
@@ -90,10 +95,24 @@ class KinematicTrajectoryOptimizer(LeafSystem):
         if not request:
             result = PlanResult(False, "empty plan request", [])
         else:
+            alternatives = self._alternatives.Eval(context) if self._alternatives.HasValue(context) else []
             try:
                 cache = WorldCache(scene, {k: cloud_points(v) for k, v in objects.items()}, p.world, p.X_WBase(),
                                    robot=p.robot)
-                result = plan_phases(cache, q, list(request), p.trajopt)
+                first = result = plan_phases(cache, q, list(request), p.trajopt)
+                reasons = []  # of every composition tried and refused, in order
+                for k, alternative in enumerate(alternatives, start=1):
+                    if result.success:
+                        break
+                    reasons.append(result.reason)
+                    result = plan_phases(cache, q, list(alternative), p.trajopt)
+                    result.candidate = k
+                if result.success:
+                    result.refused = reasons
+                else:  # none planned: the requested composition's failure, the alternatives' reasons with it
+                    reasons.append(result.reason)
+                    result = first
+                    result.refused = reasons[1:]
             except H2AError as exc:  # bad input (a shape, a missing object): a failure, not a crash
                 result = PlanResult(False, str(exc), [], failed_constraint="input")
         state.get_mutable_abstract_state(int(self._plan_index)).set_value(result)

@@ -57,6 +57,8 @@ class SteeringOutput:
     planning_clouds: dict
     summary: dict
     planning_scene: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 3)))
+    #: The next compositions' requests, best first (``result.alternatives``), for when ``requests`` fails.
+    alternatives: list = dc.field(default_factory=list)
 
 
 def _cloud_points(cloud) -> np.ndarray:
@@ -85,6 +87,7 @@ class Steering(LeafSystem):
         output_ports:
         - composition
         - plan_request
+        - plan_alternatives
         - planning_object_clouds
         - planning_scene_cloud
         - steering
@@ -123,6 +126,8 @@ class Steering(LeafSystem):
                                        lambda c, o: o.set_value(self._out(c).summary))
         self.DeclareAbstractOutputPort("plan_request", lambda: AbstractValue.Make([]),
                                        lambda c, o: o.set_value(self._out(c).requests))
+        self.DeclareAbstractOutputPort("plan_alternatives", lambda: AbstractValue.Make([]),
+                                       lambda c, o: o.set_value(self._out(c).alternatives))
         self.DeclareAbstractOutputPort("planning_object_clouds", lambda: AbstractValue.Make({}),
                                        lambda c, o: o.set_value(self._out(c).planning_clouds))
         self.DeclareAbstractOutputPort("planning_scene_cloud", lambda: AbstractValue.Make(PointCloud()),
@@ -162,6 +167,7 @@ class Steering(LeafSystem):
             publish_clouds(self._meshcat, scene, objects)
             self.particle_paths = publish_particles(self._meshcat, history)
         requests = self.requests(result, q, prior_set.X_W_cloud, objects)
+        alternatives = [self.requests(a, q, prior_set.X_W_cloud, objects) for a in result.alternatives]
         planning, planning_scene = self.planning_clouds(prior_set, scene, objects)
         summary = {
             "ready": True,
@@ -173,9 +179,10 @@ class Steering(LeafSystem):
             "phases": [{"name": s.name, "kind": s.kind, "tool": s.tool, "target": s.target,
                         "X_rel": np.round(s.X_rel[0], 5).tolist()} for s in result.segments],
             "steps": result.history,
+            "alternatives": [{"feasible": a.success, "score_terms": a.report} for a in result.alternatives],
         }
         state.get_mutable_abstract_state(int(self._index)).set_value(
-            SteeringOutput(True, result, requests, planning, summary, planning_scene))
+            SteeringOutput(True, result, requests, planning, summary, planning_scene, alternatives))
         return EventStatus.Succeeded()
 
     def planning_clouds(self, prior_set, scene: np.ndarray, objects: dict) -> tuple[dict, np.ndarray]:

@@ -108,3 +108,27 @@ def test_an_object_object_target_is_the_tools_to_touch_not_the_robots():
     dut.ExecuteForcedEvents(context)
     plan = dut.GetOutputPort("plan").Eval(context)
     assert plan.success, plan.reason
+
+
+def test_a_refused_composition_falls_to_the_next_alternative():
+    # The requested interaction path lowers the fingers into a block; the first alternative does the same,
+    # the second stays above it: the plan is the second alternative's, with both refusals recorded.
+    rng = np.random.default_rng(2)
+    block = blob_cloud(rng, (0.475, 0.40, 0.05), (0.03, 0.03, 0.04), 600)
+    q_end = Q_B.copy()
+    q_end[1] += 0.15
+    into = [PhaseRequest("touch", "interaction", np.linspace(Q_B, q_end, 5), hand_width=0.02)]
+    above = [PhaseRequest("touch", "interaction", np.linspace(Q_B, Q_B + [0, 0.02, 0, 0, 0, 0, 0], 3), hand_width=0.02)]
+    dut = KinematicTrajectoryOptimizer()
+    context = _context(dut, np.zeros((0, 3)), {"block": block}, Q_B, into)
+    dut.GetInputPort("plan_alternatives").FixValue(context, [into, above])
+    dut.ExecuteForcedEvents(context)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    assert plan.success and plan.candidate == 2
+    assert len(plan.refused) == 2 and all("collides" in r for r in plan.refused)
+    # None plans: the requested composition's failure, with the alternatives' reasons.
+    context = _context(dut, np.zeros((0, 3)), {"block": block}, Q_B, into)
+    dut.GetInputPort("plan_alternatives").FixValue(context, [into])
+    dut.ExecuteForcedEvents(context)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    assert not plan.success and plan.candidate == 0 and plan.failed_phase == "touch" and len(plan.refused) == 1

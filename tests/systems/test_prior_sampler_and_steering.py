@@ -90,8 +90,28 @@ def test_steering_composes_and_requests_phases(method):
     assert set(summary["score_terms"]) >= {"ik", "collision", "joint_limit", "connection", "total"}
     names = [r.name for r in dut.GetOutputPort("plan_request").Eval(ctx)]
     assert names == ["reach_container", "grasp_container", "lift_container", "carry_container", "pour"]
+    # The runners-up, for the optimiser to plan when the chosen one is refused: distinct compositions,
+    # each a whole skeleton of requests; steering's by score, no better than the chosen one.
+    alternatives = dut.GetOutputPort("plan_alternatives").Eval(ctx)
+    assert 1 <= len(alternatives) <= params.compose.plan_candidates - 1
+    assert all([r.name for r in a] == names for a in alternatives)
+    assert len(summary["alternatives"]) == len(alternatives)
+    if method == "steering":
+        totals = [summary["score_terms"]["total"]] + [a["score_terms"]["total"] for a in summary["alternatives"]]
+        assert totals == sorted(totals) and len(set(np.round(totals, 9))) == len(totals)
     planning = dut.GetOutputPort("planning_object_clouds").Eval(ctx)
     assert planning["container"][:, 2].min() > params.tool_bottom_margin
+
+
+def test_candidate_order_is_best_first_then_distinct_runners_up():
+    from h2a_drake.steering.compose import _candidate_order
+
+    scores = np.array([-0.3, -0.1, -0.1, -np.inf, -0.2, -0.05])
+    assert _candidate_order(scores, 5, None, 3) == [5, 1, 4]  # the duplicate -0.1 once, -inf never
+    assert _candidate_order(scores, 5, None, 1) == [5]
+    # rejection: the accepted samples in the order drawn come first
+    accepted = np.array([True, False, False, False, True, True])
+    assert _candidate_order(scores, 0, accepted, 3) == [0, 4, 5]
 
 
 def test_carry_moves_the_tcp_straight_and_upright():
