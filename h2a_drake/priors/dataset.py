@@ -240,6 +240,9 @@ class AugmentConfig:
     the robot's three fused cameras. Without the jitter a prior learns the hang relative to that leaning
     origin; with it, the origin carries no information, and the prior has to place the tool from the clouds'
     shapes (where the branch and the handle are), which the robot's cameras see as the demo camera did.
+    Measured on HangMugTree (session 5, 1.5 cm, 8000 steps): with it fewer unsteered hang samples threaded a
+    branch on the robot's own clouds (S1 seeds 0, 1, 2: 15, 27, 5 of 64, against 42, 46, 2 without), so no
+    shipped config uses it; 24 demonstrations are too few to learn where the branch is from the cloud alone.
     """
 
     rotation: str = "yaw"              # tool / object frame A: "none" | "yaw" | "so3"
