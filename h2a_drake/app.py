@@ -200,8 +200,12 @@ class _PlanToExecution(LeafSystem):
         from h2a_drake.planning.phases import PlanResult
 
         self._open = hand_open_width
-        self.DeclareAbstractInputPort("plan", AbstractValue.Make(PlanResult(False, "", [])))
-        self.DeclareAbstractOutputPort("execution_plan", lambda: AbstractValue.Make(ExecutionPlan([])), self._Calc)
+        plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(PlanResult(False, "", [])))
+        # Computed when the plan changes, not at every step of the executor that reads it: with the default
+        # prerequisites (every source, time included) a PrepareTable plan was rebuilt a thousand times per
+        # simulated second.
+        self.DeclareAbstractOutputPort("execution_plan", lambda: AbstractValue.Make(ExecutionPlan([])), self._Calc,
+                                       prerequisites_of_calc={plan.ticket()})
 
     def _Calc(self, context, output):
         from h2a_drake.execution.plan import ExecutionPlan, plan_from_phases

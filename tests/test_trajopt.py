@@ -236,3 +236,30 @@ def test_a_held_tool_is_planned_with_the_fingers_where_they_hold_it(monkeypatch)
     assert plan(0.0, fingers_open=True).failed_constraint == "collision"
     assert plan(0.0, fingers_open=False).success
     assert plan(-0.03, fingers_open=False).failed_constraint == "collision"
+
+
+def test_a_stalled_smooth_timing_falls_back_and_an_endless_phase_is_refused(monkeypatch):
+    # PrepareTable OOD seed 0 (session 5): Toppra timed a box placement at 2.7e6 s, and the trial simulated
+    # that plan for as long as it let it.
+    import h2a_drake.planning.trajopt as trajopt
+    from pydrake.trajectories import PathParameterizedTrajectory, PiecewisePolynomial
+
+    world = build_collision_world(None)
+    Q = world.full_q(np.array([Q_A, Q_LOW_REACH * 0.5, Q_LOW_REACH * 0.8, Q_B]))
+    real = trajopt.time_path_toppra
+
+    def stalled(world, path, params):  # the same path, a thousand times slower
+        traj = real(world, path, params)
+        slow = PiecewisePolynomial.FirstOrderHold([0.0, 1000.0 * traj.end_time()], np.array([[0.0, 1.0]]))
+        return PathParameterizedTrajectory(path, slow)
+
+    monkeypatch.setattr(trajopt, "time_path_toppra", stalled)
+    assert trajopt.time_waypoints_smooth(world, Q, TrajOptParams(), 0.005) is None
+    # the phase is then timed rest-to-rest, and plans
+    cache = WorldCache(np.zeros((0, 3)), {}, CollisionWorldParams())
+    req = PhaseRequest("move", "interaction", np.array([Q_A, Q_LOW_REACH * 0.5, Q_LOW_REACH * 0.8, Q_B]))
+    r = plan_phases(cache, Q_A, [req])
+    assert r.success and r.phases[-1].method == "waypoints" and r.phases[-1].t[-1] < 10.0
+    # whatever times it, a phase over max_phase_duration_s is refused with the reason
+    r = plan_phases(cache, Q_A, [req], TrajOptParams(max_phase_duration_s=0.5))
+    assert not r.success and r.failed_constraint == "timing" and "over 0.5 s" in r.reason

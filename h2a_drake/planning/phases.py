@@ -210,6 +210,9 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
         r = plan_free_motion(world_free, q_cur, target, params, waypoints=via, phase=ph.name)
         if not r.success:
             return PlanResult(False, f"phase {ph.name}: {r.reason}", done + out, ph.name, r.failed_constraint)
+        if r.t[-1] - r.t[0] > params.max_phase_duration_s:
+            return PlanResult(False, f"phase {ph.name}: its free motion is timed at {r.t[-1] - r.t[0]:.3g} s, over "
+                                     f"{params.max_phase_duration_s:g} s", done + out, ph.name, "timing")
         width = ph.hand_width if ph.kind == "free" or not done else done[-1].hand_width
         out.append(PhasePlan(f"{ph.name}.approach" if ph.kind == "interaction" else ph.name, r.t, r.q, width,
                              r.method, r.min_distance_m))
@@ -225,6 +228,9 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
         if timed is not None and not check_dense(world, timed[1]).all():
             timed = None  # the smooth path left the checked straight stretches into a collision
         t, Qf = timed if timed is not None else time_polyline(world, Q_way, params, params.dense_step)
+        if t[-1] - t[0] > params.max_phase_duration_s:
+            return PlanResult(False, f"phase {ph.name}: its path is timed at {t[-1] - t[0]:.3g} s, over "
+                                     f"{params.max_phase_duration_s:g} s", done + out, ph.name, "timing")
         free = np.ones(len(Qf), bool) if timed is not None else check_dense(world, Qf)
         if not free.all():
             i = int(np.argmin(free))

@@ -75,6 +75,9 @@ class TrajOptParams:
     #: Add the acceleration bounds in the optimisation (Toppra enforces them on the timed trajectory anyway).
     optimise_acceleration: bool = False
     max_duration_s: float = 20.0
+    #: A timed phase longer than this is refused (constraint "timing"), whatever timed it: nothing here takes
+    #: a minute, and a timing law that stalls must not become a plan the executor follows for days.
+    max_phase_duration_s: float = 60.0
     #: SNOPT tolerances and iteration cap (the path only has to be feasible; Toppra times it).
     snopt_optimality_tol: float = 1e-3
     snopt_feasibility_tol: float = 1e-5
@@ -466,6 +469,12 @@ def time_waypoints_smooth(world: CollisionWorld, Q_full: np.ndarray, params: Tra
     path = PiecewisePolynomial.CubicShapePreserving(breaks / breaks[-1], Q.T, zero_end_point_derivatives=True)
     traj = time_path_toppra(world, path, params)
     if traj is None:
+        return None
+    # Not stopping at the waypoints must not take longer than stopping at each: Toppra's profile can stall
+    # to ~0 speed at a point of the path (PrepareTable OOD seed 0 timed a 1.5 rad box placement at 2.7e6 s),
+    # which is a failure of this timing, not a plan.
+    rest_to_rest = time_polyline(world, Q, params, np.inf)[0][-1]
+    if traj.end_time() - traj.start_time() > 1.5 * rest_to_rest + 0.5:
         return None
     return dense_samples_trajectory(traj, step)
 
