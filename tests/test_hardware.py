@@ -292,3 +292,17 @@ def test_pour_s1_through_lcm_succeeds_and_matches_direct_simulation(hw_scenario)
         assert np.linalg.norm(X[:3, 3] - Y[:3, 3]) < 0.01, name
         angle = np.arccos(np.clip((np.trace(X[:3, :3].T @ Y[:3, :3]) - 1) / 2, -1, 1))
         assert np.degrees(angle) < 2.0, name
+
+
+@pytest.mark.slow
+def test_the_learned_app_pours_s1_through_lcm(hw_scenario):
+    """The whole learned diagram (perception, shipped priors, steering, trajectory optimiser, executor) on the
+    hardware station, against the sim robot through LCM alone: it pours, and the watchdog never held it."""
+    from h2a_drake.app import AppConfig
+    from h2a_drake.hardware.run import run_trial_over_lcm
+
+    result = run_trial_over_lcm(hw_scenario, 0, AppConfig())
+    assert result.success, result.failure_reason
+    assert result.details["in_bowl"] >= 0.8 * result.details["total"]
+    assert result.details["watchdog"] == "ok"
+    assert result.composition["feasible"] and result.num_assemblies == 64 * 21
