@@ -109,14 +109,19 @@ def test_the_settling_tail_is_where_the_tool_stays_near_its_final_pose():
     lower = np.c_[np.zeros(6), np.full(6, 0.06), np.linspace(0.012, -0.0, 6)]
     hang = np.vstack([slide, lower])
     assembly = _assembly([hang], X_AE)
-    tail = settling_tails(assembly, X_W_cloud, clouds)[1][0]
-    assert tail.tolist() == [False] * 10 + [True] * 6
-    # The contact of the lowering is the intended rest: the overlap term leaves it out with the tail, and
-    # counts it with the last two waypoints only.
+    # Near its end for 6 waypoints ...
+    assert settling_tail(tool_cloud_motion(assembly, 1, X_W_cloud), clouds["ring"])[0].tolist() == \
+        [False] * 10 + [True] * 6
+    # ... but it ends 1.9 cm clear of the rod, so it never rests on it: only the last 2 settle (a cup held
+    # tilted over a bowl is not meant to touch it either).
+    assert settling_tails(assembly, X_W_cloud, clouds)[1][0].tolist() == [False] * 14 + [True] * 2
+    # Lowered onto the rod, it ends on it and settles over the lowering. The contact there is the intended
+    # rest: the overlap term leaves it out with the tail, and counts it with the last two waypoints only.
     lowered_onto = hang.copy()
     lowered_onto[10:, 2] = np.linspace(-0.010, -0.022, 6)  # the ring's top tube comes down onto the rod
     a = _assembly([lowered_onto], X_AE)
     tails = settling_tails(a, X_W_cloud, clouds)
+    assert tails[1][0].tolist() == [False] * 10 + [True] * 6
     assert tool_target_overlap(a, clouds, X_W_cloud, OverlapTermParams(), tails)[0] == 0.0
     assert tool_target_overlap(a, clouds, X_W_cloud, OverlapTermParams())[0] > 0.0
     # A tool that turns at the end (a cup tilted to pour) moves its corners by more than 2 cm: only the

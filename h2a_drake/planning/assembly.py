@@ -133,15 +133,43 @@ def settling_tail(T_tool: np.ndarray, points: np.ndarray | None, distance: float
     return tail
 
 
+#: A tool whose final pose comes this near its target's cloud (m) ends on it (see :func:`settling_tails`).
+REST_CONTACT = 0.01
+
+
 def settling_tails(assembly: "Assembly", X_W_cloud: dict, clouds: dict | None, distance: float = SETTLE_DISTANCE,
-                   min_waypoints: int = 2) -> dict:
+                   min_waypoints: int = 2, contact: float = REST_CONTACT) -> dict:
     """{segment index: (M,H) bool :func:`settling_tail`} for every object–object segment of an assembly
-    (``clouds``: the observed object clouds, by name; a tool without one is measured at its frame origin)."""
-    out = {}
+    (``clouds``: the observed object clouds, by name; a tool without one is measured at its frame origin).
+
+    Only a particle whose tool ends on its target (some point of the tool's cloud within ``contact`` of the
+    target's at the last waypoint, the target where earlier segments left it) settles over the whole tail;
+    one that ends clear of it (a cup held tilted over the bowl) keeps the last ``min_waypoints`` only: it is
+    not meant to touch the target anywhere. Without the target's cloud, the distance tail."""
+    from scipy.spatial import cKDTree
+
+    clouds = clouds or {}
+    out, moved = {}, {}
     for index, seg in enumerate(assembly.segments):
-        if seg.kind == OBJECT_OBJECT and seg.tool in X_W_cloud:
-            out[index] = settling_tail(tool_cloud_motion(assembly, index, X_W_cloud), (clouds or {}).get(seg.tool),
-                                       distance, min_waypoints)
+        if seg.kind != OBJECT_OBJECT or seg.tool not in X_W_cloud:
+            continue
+        T = tool_cloud_motion(assembly, index, X_W_cloud)
+        P, Q = clouds.get(seg.tool), clouds.get(seg.target)
+        tail = settling_tail(T, P, distance, min_waypoints)
+        if P is not None and Q is not None and len(P) and len(Q):
+            P = np.asarray(P, float).reshape(-1, 3)
+            P = P[np.linspace(0, len(P) - 1, min(len(P), 256)).round().astype(int)]
+            T_end = T[:, -1]
+            if seg.target in moved:  # the target's observed frame
+                T_end = np.linalg.inv(moved[seg.target]) @ T_end
+            ends = np.einsum("mij,nj->mni", T_end[:, :3, :3], P) + T_end[:, None, :3, 3]  # (M,N,3)
+            d, _ = cKDTree(np.asarray(Q, float).reshape(-1, 3)).query(ends.reshape(-1, 3),
+                                                                       distance_upper_bound=contact)
+            on_target = np.isfinite(d).reshape(len(T_end), -1).any(axis=1)
+            H = T.shape[1]
+            tail[~on_target] = np.arange(H)[None] >= H - int(min_waypoints)
+        out[index] = tail
+        moved[seg.tool] = T[:, -1]
     return out
 
 
