@@ -129,8 +129,12 @@ def settling_tail(T_tool: np.ndarray, points: np.ndarray | None, distance: float
     c = np.einsum("mhij,nj->mhni", T[..., :3, :3], corners) + T[..., None, :3, 3]  # (M,H,8,3)
     near = np.linalg.norm(c - c[:, -1:], axis=-1).max(axis=-1) <= distance  # (M,H)
     tail = np.flip(np.cumprod(np.flip(near, axis=1), axis=1), axis=1).astype(bool)  # near from h to the end
-    tail[:, max(H - int(min_waypoints), 0):] = True
-    return tail
+    return tail | last_waypoints(M, H, min_waypoints)
+
+
+def last_waypoints(M: int, H: int, n: int) -> np.ndarray:
+    """(M,H) bool: the last ``n`` of H waypoints, for each of M particles (the shortest settling tail)."""
+    return np.repeat((np.arange(H) >= H - int(n))[None], M, axis=0)
 
 
 #: A tool whose final pose comes this near its target's cloud (m) ends on it (see :func:`settling_tails`).
@@ -166,8 +170,7 @@ def settling_tails(assembly: "Assembly", X_W_cloud: dict, clouds: dict | None, d
             d, _ = cKDTree(np.asarray(Q, float).reshape(-1, 3)).query(ends.reshape(-1, 3),
                                                                        distance_upper_bound=contact)
             on_target = np.isfinite(d).reshape(len(T_end), -1).any(axis=1)
-            H = T.shape[1]
-            tail[~on_target] = np.arange(H)[None] >= H - int(min_waypoints)
+            tail = np.where(on_target[:, None], tail, last_waypoints(*tail.shape, min_waypoints))
         out[index] = tail
         moved[seg.tool] = T[:, -1]
     return out

@@ -26,7 +26,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from h2a_drake.planning.assembly import AGENT_OBJECT, SETTLE_DISTANCE, Assembly
+from h2a_drake.planning.assembly import AGENT_OBJECT, SETTLE_DISTANCE, Assembly, last_waypoints
 from h2a_drake.planning.distance_field import RobotSpheres, SceneClearance
 from h2a_drake.planning.kinematics import BatchedKinematics
 
@@ -104,12 +104,12 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
         d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude).reshape(M, H)
         c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
         if seg.kind != AGENT_OBJECT:  # an object–object target too, before the tool settles on it
-            before = ~tails[index] if tails and index in tails else \
-                np.arange(H)[None].repeat(M, 0) < H - params.settle_waypoints
-            if before.any():
-                d_t = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, H)
-                c = np.where(before, np.maximum(c, np.maximum(0.0, params.target_safe_distance - d_t)
-                                                / params.target_safe_distance), c)
+            before = ~(tails[index] if tails and index in tails else last_waypoints(M, H, params.settle_waypoints))
+            k = int(before.sum(axis=1).max())  # the tail is a suffix: the waypoints before it, a prefix
+            if k:
+                d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,)).reshape(M, k)
+                c[:, :k] = np.where(before[:, :k], np.maximum(c[:, :k], np.maximum(
+                    0.0, params.target_safe_distance - d_t) / params.target_safe_distance), c[:, :k])
         coll.append(c)
         if seg.kind == AGENT_OBJECT:
             held = seg.tool

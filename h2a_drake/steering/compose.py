@@ -23,7 +23,7 @@ import torch
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.assembly import (AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble,
-                                        settling_tails, tool_cloud_motion)
+                                        last_waypoints, settling_tails, tool_cloud_motion)
 from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, score
 from h2a_drake.steering.smc import SteeringParams, rejection_sample, steer
 
@@ -348,8 +348,7 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             continue
         T_tool = tool_cloud_motion(assembly, index, X_W_cloud)  # observed tool points -> at waypoint h
         H = T_tool.shape[1]
-        before = ~tails[index] if tails and index in tails else \
-            np.arange(H)[None].repeat(M, 0) < H - params.settle_waypoints  # (M,H)
+        before = ~(tails[index] if tails and index in tails else last_waypoints(M, H, params.settle_waypoints))
         k = int(before.sum(axis=1).max())  # the tail is a suffix, so the waypoints before it are a prefix
         P, Q = object_clouds.get(seg.tool), object_clouds.get(seg.target)
         if k and P is not None and Q is not None and len(P) and len(Q):

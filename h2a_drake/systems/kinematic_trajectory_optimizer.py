@@ -99,20 +99,15 @@ class KinematicTrajectoryOptimizer(LeafSystem):
             try:
                 cache = WorldCache(scene, {k: cloud_points(v) for k, v in objects.items()}, p.world, p.X_WBase(),
                                    robot=p.robot)
-                first = result = plan_phases(cache, q, list(request), p.trajopt)
-                reasons = []  # of every composition tried and refused, in order
-                for k, alternative in enumerate(alternatives, start=1):
-                    if result.success:
+                tried = []  # the request, then each alternative, until one plans
+                for k, phases in enumerate([request, *alternatives]):
+                    tried.append(plan_phases(cache, q, list(phases), p.trajopt))
+                    tried[-1].candidate = k
+                    if tried[-1].success:
                         break
-                    reasons.append(result.reason)
-                    result = plan_phases(cache, q, list(alternative), p.trajopt)
-                    result.candidate = k
-                if result.success:
-                    result.refused = reasons
-                else:  # none planned: the requested composition's failure, the alternatives' reasons with it
-                    reasons.append(result.reason)
-                    result = first
-                    result.refused = reasons[1:]
+                # The plan that planned, or else the request's own failure; the others' reasons with it.
+                result = tried[-1] if tried[-1].success else tried[0]
+                result.refused = [r.reason for r in tried if r is not result]
             except H2AError as exc:  # bad input (a shape, a missing object): a failure, not a crash
                 result = PlanResult(False, str(exc), [], failed_constraint="input")
         state.get_mutable_abstract_state(int(self._plan_index)).set_value(result)
