@@ -108,3 +108,30 @@ def test_gen_grasps_writes_and_resumes(tmp_path):
         generate(GenConfig(objects=("cookie_box",), n=3, augment=2, points=256), out, jobs=1, progress=False)
     assert main(["gen-grasps", "--objects", "cookie_box,unicorn", "--n", "2", "--out", str(tmp_path / "x"),
                  "--quiet"]) == 2
+
+
+def test_full_approach_opening_samples_only_grasps_the_open_hand_reaches(tmp_path):
+    """The app's Executor approaches every grasp with the fingers fully open. A cup's rim pinch (contact width
+    4 mm) clears the cup at 2.4 cm open but puts the inner finger into the far wall at 8 cm: ``contact`` data
+    holds such grasps, ``full`` data none, and records the opening it was verified at."""
+    from h2a_drake.assets.objects import sample_points
+    from h2a_drake.grasping.generate import GenConfig, _candidates_path, _sample_task
+
+    hand = get_hand("panda")
+    cloud = sample_points("cup", 4000, seed=3)
+
+    def blocked_at_full_open(config):
+        _sample_task((tmp_path / config.approach_open, config, "cup"))
+        with np.load(_candidates_path(tmp_path / config.approach_open, "cup")) as f:
+            X, width_open = f["X_AE"], f["width_open"]
+        tau = approach_trajectory(X, config.approach_distance)
+        R, p = tau[..., :3, :3], tau[..., :3, 3]
+        P_E = np.matmul(cloud, R) - np.matmul(p[:, :, None], R)
+        return hand.fingers_contain(P_E, hand.max_width).any(axis=(1, 2)), width_open
+
+    blocked, width_open = blocked_at_full_open(GenConfig(objects=("cup",), n=24))
+    assert blocked.sum() >= 3 and width_open.min() < 0.05
+    blocked, width_open = blocked_at_full_open(GenConfig(objects=("cup",), n=24, approach_open="full"))
+    assert not blocked.any() and np.allclose(width_open, hand.max_width)
+    with pytest.raises(H2AError, match="approach-open"):
+        GenConfig(approach_open="wide").validate()

@@ -31,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--augment-rotation", choices=("so3", "yaw", "none"), default="so3")
     p.add_argument("--points", type=int, default=2048, help="points in each object cloud P_A (default 2048)")
     p.add_argument("--contact-model", choices=("point", "hydroelastic_with_fallback"), default="point")
+    p.add_argument("--approach-open", choices=("contact", "full"), default="contact",
+                   help="finger opening on the approach: contact width + 2 cm, or the hand's max width as the app's "
+                        "Executor approaches (default contact)")
     p.add_argument("--chunk", type=int, default=8, help="candidates per resumable work unit (default 8)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
@@ -42,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
     objects = tuple(o.strip() for o in args.objects.split(",") if o.strip())
     config = GenConfig(hand=args.hand, objects=objects, n=args.n, seed=args.seed, augment=args.augment,
                        augment_rotation=args.augment_rotation, points=args.points, chunk=args.chunk,
-                       contact_model=args.contact_model)
+                       contact_model=args.contact_model, approach_open=args.approach_open)
     manifest = generate(config, args.out, jobs=args.jobs, progress=not args.quiet)
     for name, o in manifest["objects"].items():
         kinds = ", ".join(f"{k} {v['verified']}/{v['candidates']}" for k, v in o["by_kind"].items())

@@ -21,6 +21,7 @@ from h2a_drake.errors import H2AError
 from h2a_drake.io import save_npz_atomic, write_json_atomic
 
 DEFAULT_OBJECTS = ("cup", "cup_tall", "cup_handle", "mug", "bowl")
+APPROACH_OPEN = ("contact", "full")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,11 @@ class GenConfig:
     contact_model: str = "point"
     approach_distance: float = 0.08
     handle_fraction: float = 0.3
+    #: the fingers' opening on the approach, in sampling (clearance) and in simulation: ``contact`` = the
+    #: contact width plus 1 cm a side (the sampler's ``open_margin``); ``full`` = the hand's max width, as the
+    #: app's Executor approaches every grasp (a cup's rim pinch, fine at 2.4 cm, puts the inner finger into the
+    #: far wall at 8 cm).
+    approach_open: str = "contact"
 
     def validate(self) -> None:
         from h2a_drake.assets.objects import object_info
@@ -53,6 +59,9 @@ class GenConfig:
                 raise H2AError(f"gen-grasps: --{key} must be a positive integer, got {getattr(self, key)}")
         if self.augment < 0:
             raise H2AError(f"gen-grasps: --augment must be >= 0, got {self.augment}")
+        if self.approach_open not in APPROACH_OPEN:
+            raise H2AError(f"gen-grasps: --approach-open must be one of {', '.join(APPROACH_OPEN)}, "
+                           f"got {self.approach_open!r}")
         if self.contact_model not in ("point", "hydroelastic_with_fallback"):
             raise H2AError(f"gen-grasps: contact model must be point or hydroelastic_with_fallback, "
                            f"got {self.contact_model!r}")
@@ -78,8 +87,11 @@ def _sample_task(args) -> tuple[str, int]:
     from h2a_drake.grasping.hands import get_hand
     from h2a_drake.grasping.sampling import SamplerParams, sample_object_grasps
 
+    hand = get_hand(config.hand)
     params = SamplerParams(approach_distance=config.approach_distance)
-    g = sample_object_grasps(name, get_hand(config.hand), config.n, _object_seed(config, name), params,
+    if config.approach_open == "full":  # width_open = min(max_width, width + 2·margin) = max_width
+        params = dataclasses.replace(params, open_margin=hand.max_width)
+    g = sample_object_grasps(name, hand, config.n, _object_seed(config, name), params,
                              handle_fraction=config.handle_fraction)
     save_npz_atomic(_candidates_path(out, name), X_AE=g.X_AE, width=g.width, width_open=g.width_open,
                     contacts=g.contacts, normals=g.normals, kind=g.kind)
