@@ -78,7 +78,8 @@ def load_priors(config: AppConfig, scenario: Scenario):
                            f"(train it with `h2a train`, see models/priors/README.md)")
         if ph.type == PhaseType.AGENT_OBJECT:
             prior = load_prior(path / "prior", kind="agent_object", hand=config.hand)
-            phases.append(InteractionPhase(ph.name, "agent_object", ph.objects[0]))
+            phases.append(InteractionPhase(ph.name, "agent_object", ph.objects[0],
+                                           opening_clearance=task.opening_clearance(scenario).get(ph.name, 0.0)))
         else:
             prior = load_prior(path / "prior", kind="object_object")
             phases.append(InteractionPhase(ph.name, "object_object", ph.objects[0], ph.objects[1]))

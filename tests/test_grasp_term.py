@@ -13,7 +13,7 @@ import pytest
 
 from h2a_drake.grasping.hands import PandaHand, WideGripper
 from h2a_drake.planning.assembly import AGENT_OBJECT
-from h2a_drake.steering.compose import GraspTermParams, grasp_miss
+from h2a_drake.steering.compose import GraspTermParams, grasp_miss, opening_column
 
 VOXEL = 0.005  # perception's voxel grid
 
@@ -150,3 +150,43 @@ def test_fingers_on_the_flank_of_the_mug_are_a_miss():
     m_tangent, m_tilted, m_centred = _miss(mug, [tangent, tangent_tilted, centred])
     assert m_tangent > 0.8 and m_tilted > 0.8
     assert m_centred < 0.2
+
+
+def test_a_pour_keeps_the_cups_opening_clear_of_the_palm():
+    """PourInBowl S1 seeds 0-1 (session 6) chose top grasps whose palm stood 0.85-1.1 cm above the cup's cloud:
+    they held, tilted the cup 93-100° and kept 13-14 of 20 spheres (1.4 cm) in it; grasps 1.35-1.5 cm up
+    poured. The hold is as good either way, so only the task's opening clearance tells them apart."""
+    cup = _mug_cloud(radius=0.033, height=0.09)
+    top = cup[:, 2].max()
+    palm_face = 0.023  # the Franka palm's lowest line behind the TCP
+    grasps = [_top_grasp([0.0, 0.0, top + gap - palm_face], 30.0) for gap in (0.010, 0.015)]
+
+    def miss(clearance):
+        X = np.stack(grasps)
+        path = np.repeat(X[:, None], 16, axis=1)
+        path[..., :3, 3] -= np.linspace(0.08, 0.0, 16)[None, :, None] * X[:, None, :3, 2]
+        assembly = types.SimpleNamespace(num_particles=2, X_WE=[path], segments=[
+            types.SimpleNamespace(kind=AGENT_OBJECT, tool="cup", name="grasp")])
+        return grasp_miss(assembly, {"cup": cup}, GraspTermParams(), {"grasp": clearance} if clearance else None)
+
+    assert np.all(miss(0.0) < 0.05)  # both hold
+    low, high = miss(0.014)
+    assert low > 0.9 and high < 0.05
+    # The column sits on the opening: inside the rim, from the cloud's top up to the clearance.
+    column = opening_column(cup, 0.014)
+    r = np.hypot(column[:, 0], column[:, 1])
+    assert r.max() < 0.033 - 0.004 and column[:, 2].min() > top and column[:, 2].max() < top + 0.014
+    assert len(opening_column(cup, 0.0)) == 0
+
+
+def test_pour_in_bowl_asks_for_a_spheres_diameter_above_the_opening():
+    from h2a_drake.app import AppConfig, load_priors
+    from h2a_drake.config import load_scenario
+    from h2a_drake.paths import REPO_ROOT
+
+    scenario = load_scenario(REPO_ROOT / "diagrams" / "pour_in_bowl.scenarios.yaml", "S1")
+    phases, _ = load_priors(AppConfig(), scenario)
+    grasp = next(ph for ph in phases if ph.kind == AGENT_OBJECT)
+    assert grasp.opening_clearance == pytest.approx(2.0 * scenario.task_params.particle_radius)
+    hang = load_scenario(REPO_ROOT / "diagrams" / "hang_mug_tree.scenarios.yaml", "S1")
+    assert all(ph.opening_clearance == 0.0 for ph in load_priors(AppConfig(), hang)[0])

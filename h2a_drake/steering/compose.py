@@ -62,6 +62,9 @@ class InteractionPhase:
     kind: str
     tool: str
     target: str | None = None
+    #: agent_object only: what the hand keeps clear above the tool's opening (m; 0: nothing), see
+    #: :func:`grasp_miss`; from :meth:`~h2a_drake.tasks.base.Task.opening_clearance`.
+    opening_clearance: float = 0.0
 
 
 @dc.dataclass
@@ -113,7 +116,8 @@ class CompositionProblem:
         tails = settling_tails(assembly, self.X_W_cloud, self.object_clouds, sp.settle_distance, sp.settle_waypoints)
         scores = score(assembly, self.kin, self.spheres, self.scene, sp, tails)
         if self.object_clouds:
-            miss = grasp_miss(assembly, self.object_clouds, self.grasp)
+            miss = grasp_miss(assembly, self.object_clouds, self.grasp,
+                              {ph.name: ph.opening_clearance for ph in self.phases if ph.opening_clearance > 0.0})
             scores.terms["grasp"] = miss
             scores.weights["grasp"] = self.grasp.weight
             scores.total = scores.total + self.grasp.weight * miss
@@ -275,9 +279,46 @@ def grasp_contact_quality(P_E: np.ndarray, hand, open_width: float, params: Gras
     return quality
 
 
-def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams) -> np.ndarray:
+#: The top of a tool's cloud taken as its rim, and the grid the space above its opening is sampled on.
+OPENING_RIM_SLAB = 0.01  # m
+OPENING_GRID = 0.005  # m across the opening
+OPENING_STEP = 0.002  # m in height
+
+
+def opening_column(P_W: np.ndarray, clearance: float) -> np.ndarray:
+    """(K,3) points in W filling the space that a container's contents leave it by: a column on its opening,
+    from the top of its cloud ``P_W`` (the tool upright, as it stands before the grasp) up to ``clearance``.
+
+    The rim is the top ``OPENING_RIM_SLAB`` of the cloud; the opening is centred on the slab's xy bounding
+    box (a partly seen ring biases its mean, not its extent) with the slab's 10th-percentile radius (the
+    inner wall) shrunk by one grid cell. Heights run from half an ``OPENING_STEP`` to below ``clearance``,
+    measured from the cloud's top voxel."""
+    P_W = np.asarray(P_W, float)
+    if clearance <= 0.0 or len(P_W) < 8:
+        return np.zeros((0, 3))
+    top = P_W[:, 2].max()
+    rim = P_W[P_W[:, 2] > top - OPENING_RIM_SLAB, :2]
+    centre = 0.5 * (rim.min(axis=0) + rim.max(axis=0))
+    radius = np.percentile(np.linalg.norm(rim - centre, axis=1), 10) - OPENING_GRID
+    if radius <= 0.0:
+        return np.zeros((0, 3))
+    g = np.arange(-radius, radius + 1e-9, OPENING_GRID)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    disk = np.c_[gx.ravel(), gy.ravel()]
+    disk = centre + disk[np.linalg.norm(disk, axis=1) <= radius]
+    heights = top + np.arange(0.5 * OPENING_STEP, clearance, OPENING_STEP)
+    return np.c_[np.repeat(disk, len(heights), axis=0), np.tile(heights, len(disk))]
+
+
+def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams,
+               opening_clearance: dict | None = None) -> np.ndarray:
     """(M,) in [0, 1]: 1 when the hand would close on nothing, off the object's apex, or hit it on the way,
-    → 0 for a centred squeeze reached cleanly (see :class:`GraspTermParams`)."""
+    → 0 for a centred squeeze reached cleanly (see :class:`GraspTermParams`).
+
+    ``opening_clearance`` (segment name → m): where a task needs the tool's opening free (a cup that is to
+    pour), the hand at the grasp must also stay out of :func:`opening_column` of that height (a Franka palm
+    1 cm above a cup's rim keeps 1.4 cm spheres in it); each column point inside the hand counts like a
+    point in the palm."""
     hand = _grasp_hand(params.hand)
     open_width = hand.max_width if params.open_width is None else float(params.open_width)
     M = assembly.num_particles
@@ -298,7 +339,13 @@ def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams)
         P_E = np.matmul(P, R) - np.matmul(p[:, :, None], R)  # (M,H',N,3): R^T (P − p) as rows
         hold = 1.0 - grasp_contact_quality(P_E[:, -1], hand, open_width, params)
         inside = hand.palm_contains(P_E) | hand.fingers_contain(P_E, open_width)
-        blocked = 1.0 - 0.5 ** (inside.any(axis=1).sum(axis=1) / params.points_for_hold)
+        n_blocked = inside.any(axis=1).sum(axis=1)
+        clearance = (opening_clearance or {}).get(getattr(seg, "name", None), 0.0)
+        column = opening_column(P, clearance)
+        if len(column):
+            C_E = np.matmul(column, R[:, -1]) - np.matmul(p[:, -1, None], R[:, -1])  # (M,K,3) at the grasp
+            n_blocked = n_blocked + (hand.palm_contains(C_E) | hand.fingers_contain(C_E, open_width)).sum(axis=1)
+        blocked = 1.0 - 0.5 ** (n_blocked / params.points_for_hold)
         miss += np.maximum(hold, blocked)
         n += 1
     return miss / max(n, 1)

@@ -106,6 +106,11 @@ class Task(abc.ABC):
         """Whether the tool is released after each object–object phase (default: yes)."""
         return {}
 
+    def opening_clearance(self, scenario: Scenario) -> dict[str, float]:
+        """Agent–object phase name → how far (m) the hand must keep clear above the tool's opening, for a
+        tool whose contents must leave it (default: none). The grasp term of S enforces it."""
+        return {}
+
     def add_extra_models(self, plant: MultibodyPlant, scenario: Scenario) -> None:
         """Bodies a task adds beyond its objects (e.g. the spheres to pour). Called before Finalize."""
 

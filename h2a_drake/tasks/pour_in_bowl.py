@@ -31,6 +31,12 @@ class PourInBowl(Task):
     def releases(self) -> dict[str, bool]:
         return {"pour": False}  # keep holding the container after pouring
 
+    def opening_clearance(self, scenario: Scenario) -> dict[str, float]:
+        # The spheres leave over the rim: the hand keeps a sphere's diameter clear above the opening. Measured
+        # (session 6, PourInBowl S1/S2, a Franka top grasp): a palm 0.85-1.1 cm above the cloud's top kept
+        # 10-14 of 16-20 spheres in the cup; at 1.35-1.5 cm the cup poured.
+        return {"grasp": 2.0 * float(scenario.task_params.particle_radius)}
+
     # ---- scene -------------------------------------------------------------------------------------
     def add_extra_models(self, plant: MultibodyPlant, scenario: Scenario) -> None:
         p = scenario.task_params
