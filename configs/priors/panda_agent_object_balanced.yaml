@@ -1,4 +1,5 @@
-# NOT SHIPPED: the Panda grasp prior with its objects drawn equally often (session 4). Its sampled grasps hold
+# NOT SHIPPED (superseded in session 6: the shipped panda_agent_object.yaml is balanced too, on data verified
+# with the hand fully open): the Panda grasp prior with its objects drawn equally often (session 4). Its sampled grasps hold
 # more often by the grasp term (benchmarks.bench_grasp_prior), yet with it the steering poured in 1/4, 0/4,
 # 0/4 PourInBowl trials (S1, S2, OOD) against 3/4 of four of those seeds with the shipped prior: see
 # models/priors/README.md. Kept to reproduce that finding:
