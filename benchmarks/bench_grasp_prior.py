@@ -26,21 +26,12 @@ from h2a_drake.paths import REPO_ROOT
 OBJECTS = ("bowl", "bowl_wide", "cup", "cup_tall", "cup_handle", "mug", "cookie_box")
 
 
-def _contact_width(P_E: np.ndarray, hand) -> np.ndarray:
-    """(M,) the distance between the two fingers' first contacts as they close (0 where a side is empty)."""
-    g = hand.geometry
-    x, y, z = P_E[..., 0], P_E[..., 1], P_E[..., 2]
-    foot = (z > g.pad_z[0]) & (z < g.pad_z[1]) & (np.abs(x) < g.finger_x) & (np.abs(y) < 0.5 * hand.max_width)
-    first = [np.where(foot & (s * y > 0), s * y, 0.0).max(axis=1) for s in (1, -1)]
-    return np.clip(first[0] + first[1], 0.0, hand.max_width)
-
-
 def grasp_quality(prior_dir: str, objects=OBJECTS, samples: int = 128, seed: int = 0, verify: int = 0) -> dict:
     """object -> (share of samples with hold quality > 0.8, median quality, share of the first ``verify``
     samples that hold in simulation or nan)."""
     from h2a_drake.assets.objects import sample_points
     from h2a_drake.priors.checkpoint import load_prior
-    from h2a_drake.steering.compose import GraspTermParams, _grasp_hand, grasp_contact_quality
+    from h2a_drake.steering.compose import GraspTermParams, _grasp_hand, contact_width, grasp_contact_quality
 
     prior = load_prior(prior_dir, kind="agent_object")
     hand = _grasp_hand(prior.cfg.hand or "panda")
@@ -58,7 +49,7 @@ def grasp_quality(prior_dir: str, objects=OBJECTS, samples: int = 128, seed: int
         if verify:
             from h2a_drake.grasping.verify import verify_grasp
 
-            width = _contact_width(P_E, hand)
+            width = contact_width(P_E, hand, hand.max_width)
             ok = []
             for i in range(min(verify, samples)):
                 X_i = X[i].copy()

@@ -135,3 +135,13 @@ def test_full_approach_opening_samples_only_grasps_the_open_hand_reaches(tmp_pat
     assert not blocked.any() and np.allclose(width_open, hand.max_width)
     with pytest.raises(H2AError, match="approach-open"):
         GenConfig(approach_open="wide").validate()
+
+
+def test_gen_grasps_refuses_an_unknown_approach_opening(tmp_path, capsys):
+    from h2a_drake.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["gen-grasps", "--objects", "cup", "--n", "2", "--out", str(tmp_path / "x"), "--approach-open", "wide"])
+    assert e.value.code == 2
+    assert "--approach-open: invalid choice: 'wide'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -154,7 +154,7 @@ def test_fingers_on_the_flank_of_the_mug_are_a_miss():
 
 def test_a_pour_keeps_the_cups_opening_clear_of_the_palm():
     """PourInBowl S1 seeds 0-1 (session 6) chose top grasps whose palm stood 0.85-1.1 cm above the cup's cloud:
-    they held, tilted the cup 93-100° and kept 13-14 of 20 spheres (1.4 cm) in it; grasps 1.35-1.5 cm up
+    they held, tilted the cup 93-100° and kept 11-13 of 20 spheres (1.4 cm) in it; grasps 1.35-1.5 cm up
     poured. The hold is as good either way, so only the task's opening clearance tells them apart."""
     cup = _mug_cloud(radius=0.033, height=0.09)
     top = cup[:, 2].max()

@@ -193,6 +193,28 @@ def _ramp(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.clip((v - lo) / (hi - lo), 0.0, 1.0)
 
 
+def finger_first_contacts(P_E: np.ndarray, hand, open_width: float) -> dict:
+    """``{+1 | -1: (M,)}``: for tool points P_E (M,N,3) in E, the outermost point s·y_E of each finger's footprint
+    (|x_E| < finger_x, the pad's z range, between the open pad faces), where its pad touches first as it closes
+    (−inf: nothing there). Their sum is the width the hand closes to (a thin wall pinched: a few mm; a whole
+    mug: its diameter)."""
+    g = hand.geometry
+    x, y, z = P_E[..., 0], P_E[..., 1], P_E[..., 2]
+    in_z = (z > g.pad_z[0]) & (z < g.pad_z[1])
+    first = {}
+    for side in (1, -1):
+        sy = side * y
+        foot = in_z & (sy > 0.0) & (sy < 0.5 * open_width) & (np.abs(x) < g.finger_x)
+        first[side] = np.where(foot, sy, -np.inf).max(axis=1)
+    return first
+
+
+def contact_width(P_E: np.ndarray, hand, open_width: float) -> np.ndarray:
+    """(M,) the width the hand closes to on tool points P_E (M,N,3) in E (an empty side counts 0)."""
+    first = finger_first_contacts(P_E, hand, open_width)
+    return np.clip(np.maximum(first[1], 0.0) + np.maximum(first[-1], 0.0), 0.0, open_width)
+
+
 def grasp_contact_sides(P_E: np.ndarray, hand, open_width: float, params: GraspTermParams) -> dict:
     """The hold and contact parts of :class:`GraspTermParams` per pad, for tool points P_E (M,N,3) in E at
     the grasp: ``{+1 | -1: {"n_pad", "apex", "slope", "curvature", "fitted", "off"}}`` of (M,) arrays (the
@@ -208,13 +230,7 @@ def grasp_contact_sides(P_E: np.ndarray, hand, open_width: float, params: GraspT
     phi = np.stack([np.ones_like(u), u, u * u, v, u * v], axis=-1)  # (M,N,5)
     n_x = int(np.ceil(2.0 * (g.finger_x + params.fit_margin) / params.envelope_cell))
     n_z = int(np.ceil((g.pad_z[1] - g.pad_z[0]) / params.envelope_cell))
-    # The outermost point of each finger's footprint: where its pad touches first; their distance is the
-    # width the hand closes to (a thin wall pinched: a few mm; a whole mug: its diameter).
-    first = {}
-    for side in (1, -1):
-        sy = side * y
-        foot = in_z & (sy > 0.0) & (sy < half_open) & (np.abs(x) < g.finger_x)
-        first[side] = np.where(foot, sy, -np.inf).max(axis=1)  # (M,)
+    first = finger_first_contacts(P_E, hand, open_width)
     # A pinched thin wall is squeezed at one place from both sides; only an object held across its body
     # must be held on its apex.
     across = _ramp(first[1] + first[-1], params.across_lo, params.across_hi)
@@ -340,7 +356,7 @@ def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams,
         hold = 1.0 - grasp_contact_quality(P_E[:, -1], hand, open_width, params)
         inside = hand.palm_contains(P_E) | hand.fingers_contain(P_E, open_width)
         n_blocked = inside.any(axis=1).sum(axis=1)
-        clearance = (opening_clearance or {}).get(getattr(seg, "name", None), 0.0)
+        clearance = opening_clearance.get(seg.name, 0.0) if opening_clearance else 0.0
         column = opening_column(P, clearance)
         if len(column):
             C_E = np.matmul(column, R[:, -1]) - np.matmul(p[:, -1, None], R[:, -1])  # (M,K,3) at the grasp

@@ -33,8 +33,8 @@ class PourInBowl(Task):
 
     def opening_clearance(self, scenario: Scenario) -> dict[str, float]:
         # The spheres leave over the rim: the hand keeps a sphere's diameter clear above the opening. Measured
-        # (session 6, PourInBowl S1/S2, a Franka top grasp): a palm 0.85-1.1 cm above the cloud's top kept
-        # 10-14 of 16-20 spheres in the cup; at 1.35-1.5 cm the cup poured.
+        # (session 6, PourInBowl S1/S2, a Franka top grasp): a palm 0.1-1.1 cm above the cloud's top kept
+        # 10-23 of 16-24 spheres in the cup (5 trials); at 1.35-1.5 cm the cup poured (3).
         return {"grasp": 2.0 * float(scenario.task_params.particle_radius)}
 
     # ---- scene -------------------------------------------------------------------------------------
