@@ -55,6 +55,30 @@ def test_interactions(kind, tool, target):
     assert v.max() < 2.0
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_a_demo_hangs_the_mug_with_the_branch_through_the_hole_clear_of_the_ring_and_body(seed):
+    """Before session 7 the demos ended with the branch 6.5 mm inside the mug's wall, at the top of the ring."""
+    from pydrake.math import RigidTransform
+
+    from h2a_drake.solvers.privileged_hang_mug_tree import ring_gap
+    from h2a_drake.tasks.hang_mug_tree import branch_threading
+
+    mug, tree = object_info("mug"), object_info("mug_tree_3")
+    X_WB = make_transforms(np.eye(3), [0.55, -0.1, 0.0])
+    m = motion_for("hang", mug, tree, make_transforms(np.eye(3), [0.45, 0.2, 0.0]), X_WB, 150,
+                   np.random.default_rng(seed))
+    X_WM = m.X_WA[m.segments["settle"]]  # held, before it is lowered onto the branch and let go
+    best = max((branch_threading(RigidTransform(X_WM), RigidTransform(X_WB), mug, tree, i)
+                for i in range(len(tree.branches))), key=lambda t: t.threaded)
+    assert best.threaded
+    branch = tree.branches[best.branch]
+    d_M = np.linalg.inv(X_WM[:3, :3]) @ X_WB[:3, :3] @ np.asarray(branch.direction)
+    q = best.q_M
+    assert 0.0005 < ring_gap(mug, q[0], q[2], d_M, branch.radius) < 0.0045  # just under the ring's top
+    assert q[0] - branch.radius - mug.outer_radius > 0.004  # clear of the mug's body
+    assert 0.5 * branch.length < best.s < 0.75 * branch.length
+
+
 @pytest.fixture(scope="module")
 def small_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos")
@@ -82,3 +106,21 @@ def test_demo_files_are_labelled_synthetic(small_demo):
     p_C = np.linalg.inv(gt["X_WC"]) @ np.r_[gt["X_WA"][0, :3, 3] + [0, 0, 0.045], 1.0]
     d = f.depth[y0:y1, x0:x1]
     assert abs(np.median(d[d > 0]) - p_C[2]) < 0.06
+
+
+def test_no_demo_shares_its_layout_with_the_trial_of_its_seed(small_demo):
+    """Demo k and trial k had the same object layout before session 7 (a train/test leak)."""
+    from h2a_drake.config import load_scenario
+    from h2a_drake.paths import DIAGRAMS_DIR
+    from h2a_drake.tasks import get_task
+    from h2a_drake.video.demos import DEMO_LAYOUT_OFFSET
+
+    out, e = small_demo
+    gt = np.load(out / e["ground_truth"])
+    assert int(gt["layout_seed"]) == e["seed"] + DEMO_LAYOUT_OFFSET == e["layout_seed"]
+    scenario = load_scenario(DIAGRAMS_DIR / "pour_in_bowl.scenarios.yaml", "S1")
+    task = get_task("pour_in_bowl")
+    trial = task.sample_object_poses(scenario, e["seed"])["bowl"].GetAsMatrix4()
+    demo = task.sample_object_poses(scenario, e["layout_seed"])["bowl"].GetAsMatrix4()
+    np.testing.assert_allclose(gt["X_WB"], demo, atol=1e-12)
+    assert np.linalg.norm(gt["X_WB"][:3, 3] - trial[:3, 3]) > 1e-3

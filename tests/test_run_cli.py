@@ -72,6 +72,14 @@ def test_eval_unknown_method_and_grasp_dataset_without_data(tmp_path, capsys):
     assert not (tmp_path / "ds").exists()
 
 
+def test_make_demos_refuses_a_negative_layout_offset(tmp_path, capsys):
+    assert main(["make-demos", "--task", "pour_in_bowl", "--variants", "S1", "--n", "1", "--layout-offset", "-1",
+                 "--out", str(tmp_path / "demos")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--layout-offset must be >= 0" in err[0]
+    assert not (tmp_path / "demos").exists()
+
+
 @pytest.mark.parametrize("command", ["run", "scene", "eval"])
 def test_simulating_commands_refuse_a_hardware_scenario(command, capsys, tmp_path):
     hw = str(DIAGRAMS_DIR / "hardware_franka.scenarios.yaml")

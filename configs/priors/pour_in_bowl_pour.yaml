@@ -1,7 +1,9 @@
 # The shipped object-object prior of PourInBowl's pour phase: models/priors/pour_in_bowl_pour/.
 # Data: trajectories the video pipeline extracted from the project's synthetic S1/S2 demos (never their ground truth):
-#   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --out data/demos/pour_in_bowl
-#   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --seed 12 --out data/demos/pour_in_bowl
+#   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --layout-offset 0 --out data/demos/pour_in_bowl
+#   h2a make-demos --task pour_in_bowl --variants S1,S2 --n 12 --seed 12 --layout-offset 0 --out data/demos/pour_in_bowl
+# (--layout-offset 0: these demos share their layouts with trials of seeds 0-23; evaluate this prior on
+# seeds >= 100 for layouts it never saw, see the README.)
 #   h2a dataset build data/demos/pour_in_bowl --out data/priors/pour_in_bowl_pour --jobs 2
 # 8000 steps, not 3000: the held-out loss is lowest near 3000 (0.12; 0.19 at 8000), but at 3000 the samples'
 # final tilt spread over 66-112 deg (10th-90th percentile) against the data's 87-117 (low tilts do not pour);

@@ -1,8 +1,10 @@
 # The shipped object-object prior of PrepareTable's place_bowl phase: models/priors/prepare_table_place_bowl/.
 # Data: trajectories the video pipeline extracted from the project's synthetic S1/S2 demos (never their ground truth):
-#   h2a make-demos --task prepare_table --phase place_bowl --variants S1,S2 --n 16 --out data/demos/prepare_table_place_bowl
+#   h2a make-demos --task prepare_table --phase place_bowl --variants S1,S2 --n 16 --layout-offset 0 --out data/demos/prepare_table_place_bowl
 #   (that run stopped at S2 seed 3, which no sampled camera saw; make-demos now skips such a seed:)
-#   h2a make-demos --task prepare_table --phase place_bowl --variants S2 --n 13 --seed 3 --out data/demos/prepare_table_place_bowl
+#   h2a make-demos --task prepare_table --phase place_bowl --variants S2 --n 13 --seed 3 --layout-offset 0 --out data/demos/prepare_table_place_bowl
+# (--layout-offset 0: these demos share their layouts with trials of seeds 0-15; evaluate this prior on
+# seeds >= 100 for layouts it never saw, see the README.)
 #   h2a dataset build data/demos/prepare_table_place_bowl --out data/priors/prepare_table_place_bowl --jobs 1
 data: data/priors/prepare_table_place_bowl
 out: models/priors/prepare_table_place_bowl

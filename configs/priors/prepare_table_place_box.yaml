@@ -1,6 +1,8 @@
 # The shipped object-object prior of PrepareTable's place_box phase: models/priors/prepare_table_place_box/.
 # Data: trajectories the video pipeline extracted from the project's synthetic S1/S2 demos (never their ground truth):
-#   h2a make-demos --task prepare_table --phase place_box --variants S1,S2 --n 14 --out data/demos/prepare_table_place_box
+#   h2a make-demos --task prepare_table --phase place_box --variants S1,S2 --n 14 --layout-offset 0 --out data/demos/prepare_table_place_box
+# (--layout-offset 0: these demos share their layouts with trials of seeds 0-13; evaluate this prior on
+# seeds >= 100 for layouts it never saw, see the README.)
 #   h2a dataset build data/demos/prepare_table_place_box --out data/priors/prepare_table_place_box --jobs 1
 data: data/priors/prepare_table_place_box
 out: models/priors/prepare_table_place_box

@@ -135,7 +135,7 @@ def _run_extract(args: argparse.Namespace) -> int:
 
 
 def _register_make_demos(subparsers: argparse._SubParsersAction) -> None:
-    from h2a_drake.video.demos import DemoParams
+    from h2a_drake.video.demos import DEMO_LAYOUT_OFFSET, DemoParams
 
     d = DemoParams()
     p = subparsers.add_parser(
@@ -155,6 +155,9 @@ def _register_make_demos(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--size", default=f"{d.width}x{d.height}", metavar="WxH")
     p.add_argument("--scenarios", type=Path, default=None, help="scenarios YAML (default diagrams/<task>.scenarios.yaml)")
     p.add_argument("--phase", default=None, help="object-object skeleton phase to demonstrate (default: the first)")
+    p.add_argument("--layout-offset", type=int, default=DEMO_LAYOUT_OFFSET, metavar="N",
+                   help=f"demo k lays the objects out as trial k+N would (default {DEMO_LAYOUT_OFFSET}: no demo shares "
+                        "a layout with an evaluated trial; 0 reproduces the demos of the priors shipped before session 7)")
     p.set_defaults(func=_run_make_demos)
 
 
@@ -170,8 +173,10 @@ def _run_make_demos(args: argparse.Namespace) -> int:
         w, h = (int(x) for x in args.size.lower().split("x"))
     except ValueError:
         raise H2AError(f"--size must be WxH, got {args.size!r}") from None
+    if args.layout_offset < 0:
+        raise H2AError(f"--layout-offset must be >= 0, got {args.layout_offset}")
     params = dataclasses.replace(DemoParams(), n_frames=args.frames, fps=args.fps, width=w, height=h,
-                                 focal=615.0 * w / 640.0)
+                                 focal=615.0 * w / 640.0, layout_offset=args.layout_offset)
     entries = make_demos(args.task, variants, args.n, args.out, params, args.seed, args.scenarios, args.phase)
     print(f"{args.out}: {len(entries)} synthetic demos ({', '.join(e['recording'] for e in entries)})")
     return 0

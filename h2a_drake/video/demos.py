@@ -40,9 +40,19 @@ SLEEVE = (0.25, 0.30, 0.42)
 TABLE_RGB = (0.72, 0.60, 0.45)
 
 
+#: The default :attr:`DemoParams.layout_offset`: demo layouts never coincide with an evaluated trial's.
+DEMO_LAYOUT_OFFSET = 1_000_000
+
+
 @dataclass(frozen=True)
 class DemoParams:
-    """Rendering and motion parameters of the synthetic demos."""
+    """Rendering and motion parameters of the synthetic demos.
+
+    ``layout_offset``: demo seed k lays the objects out as a trial of seed k + layout_offset would (the task's
+    ``sample_object_poses``), so that no demo shares its layout with an evaluated trial (seeds 0 … 10⁶−1).
+    Before session 7 it was 0: demo k and trial k had the same layout, and the shipped PourInBowl and
+    PrepareTable priors were trained on such demos (their configs say ``--layout-offset 0``).
+    """
 
     n_frames: int = 150
     fps: float = 30.0
@@ -58,6 +68,7 @@ class DemoParams:
     rgb_noise: float = 2.0
     camera_distance: tuple[float, float] = (0.55, 0.75)
     camera_elevation_deg: tuple[float, float] = (25.0, 45.0)
+    layout_offset: int = DEMO_LAYOUT_OFFSET
 
 
 @dataclass
@@ -127,6 +138,24 @@ def _upright(yaw: float, p) -> np.ndarray:
     return _pose(_rot([0, 0, 1], yaw), p)
 
 
+#: The gap (m) between a branch and the top of the handle's hole where the hand holds the mug before letting go.
+HANG_CLEARANCE = 0.0025
+
+
+def handle_rest_point(mug, branch_radius: float, d_M, clearance: float = HANG_CLEARANCE) -> np.ndarray:
+    """Where a branch's axis (direction ``d_M`` in the mug's frame) runs through a mug's handle when the mug
+    is hung on it, in the mug's frame: halfway across the hole between the mug's body and the inside of the
+    half ring, ``clearance`` below the ring's collision capsules there (as the privileged solver lets go).
+    Before session 7 the demos put the branch above the ring's centre, which sits 2 mm inside the body: the
+    branch ran 6.5 mm into the mug's wall at the top of the ring, and the priors learnt that."""
+    from h2a_drake.solvers.privileged_hang_mug_tree import hole_middle_x, release_height
+
+    x = hole_middle_x(mug)
+    if x - branch_radius <= mug.outer_radius:
+        raise ValueError(f"a branch of radius {branch_radius} m does not fit through the handle of {mug.name}")
+    return np.array([x, 0.0, release_height(mug, x, np.asarray(d_M, float), branch_radius, clearance)])
+
+
 def motion_for(kind: str, tool, target, X_WA_table: np.ndarray, X_WB: np.ndarray, n: int, rng: np.random.Generator,
                fps: float = 30.0, tremor_m: float = 0.0007, tremor_deg: float = 0.3) -> DemoMotion:
     """A human-like tool motion for interaction ``kind`` (pour | hang | place).
@@ -183,8 +212,8 @@ def motion_for(kind: str, tool, target, X_WA_table: np.ndarray, X_WB: np.ndarray
         hc = np.asarray(tool.handle_center)
         s_on = rng.uniform(0.55, 0.7) * branch.length
         p_branch = X_WB[:3, :3] @ (np.asarray(branch.root) + s_on * d_B) + X_WB[:3, 3]
-        drop = (tool.handle_radius - tool.handle_tube_radius - branch.radius)
-        p_final = p_branch - R @ hc - [0.0, 0.0, drop]
+        q_rest = handle_rest_point(tool, branch.radius, R.T @ d, HANG_CLEARANCE)
+        p_final = p_branch - R @ q_rest
         K_final = _pose(R, p_final)
         yaw0 = yaw + rng.uniform(-0.4, 0.4)
         off = (branch.length - s_on + rng.uniform(0.03, 0.05))
@@ -192,7 +221,7 @@ def motion_for(kind: str, tool, target, X_WA_table: np.ndarray, X_WB: np.ndarray
         K_out = _pose(R, K_pre[:3, 3] + dh * rng.uniform(0.04, 0.08) + [0, 0, rng.uniform(-0.02, 0.03)])
         mid = 0.5 * (p_start + K_out[:3, 3]) + [0, 0, rng.uniform(0.02, 0.08)]
         K_mid = _upright(0.5 * (yaw0 + yaw) + rng.uniform(-0.3, 0.3), mid)
-        K_settle = _pose(_rot(R[:, 1], rng.uniform(-0.05, 0.05)) @ R, p_final - [0, 0, 0.003])
+        K_settle = _pose(_rot(R[:, 1], rng.uniform(-0.05, 0.05)) @ R, p_final - [0, 0, HANG_CLEARANCE])
         keys += [K_mid, K_out, K_pre, K_final, K_settle, K_settle]
         pivots += [com, com, hc, hc, hc, hc]
         dur += [rng.uniform(0.7, 1.2), rng.uniform(0.5, 0.8), rng.uniform(0.4, 0.7), rng.uniform(0.6, 1.0),
@@ -528,7 +557,8 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
     tool_model = scenario.object(tool_name).model
     target_model = scenario.object(target_name).model
     tool, target = object_info(tool_model), object_info(target_model)
-    X_WO = {k: v.GetAsMatrix4() for k, v in task.sample_object_poses(scenario, seed).items()}
+    layout_seed = seed + params.layout_offset
+    X_WO = {k: v.GetAsMatrix4() for k, v in task.sample_object_poses(scenario, layout_seed).items()}
     rng = np.random.default_rng([seed, 7])
     kind = interaction_kind(scenario.task, target.kind)
     motion = motion_for(kind, tool, target, X_WO[tool_name], X_WO[target_name], params.n_frames, rng, params.fps,
@@ -560,7 +590,8 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
         else:
             raise H2AError(f"{stem}: could not place a camera seeing both objects")
         meta = {"synthetic": "true", "generator": "h2a make-demos (Drake VTK render)", "task": scenario.task,
-                "variant": scenario.variant, "seed": str(seed), "interaction": kind, "tool": tool_name,
+                "variant": scenario.variant, "seed": str(seed), "layout_seed": str(layout_seed), "interaction": kind,
+                "tool": tool_name,
                 "target": target_name, "tool_model": tool_model, "target_model": target_model,
                 "fps": str(params.fps)}
         mcap_path = out_dir / f"{stem}.mcap"
@@ -579,9 +610,10 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
     save_npz_atomic(out_dir / f"{stem}.gt.npz", synthetic=True, X_WA=motion.X_WA, X_WB=X_WB, X_BA=X_BA, X_WH=X_WH,
                     X_WC=X_WC, K=scene.K, tool=tool_name, target=target_name, tool_model=tool_model,
                     target_model=target_model, segment_names=np.array(list(motion.segments)),
-                    segment_starts=np.array(list(motion.segments.values())), seed=seed)
+                    segment_starts=np.array(list(motion.segments.values())), seed=seed, layout_seed=layout_seed)
     return {"synthetic": True, "recording": mcap_path.name, "prompt": f"{stem}.prompt.json",
             "ground_truth": f"{stem}.gt.npz", "task": scenario.task, "variant": scenario.variant, "seed": seed,
+            "layout_seed": layout_seed,
             "interaction": kind, "tool": tool_name, "target": target_name, "tool_model": tool_model,
             "target_model": target_model, "frames": H, "fps": params.fps}
 
