@@ -82,7 +82,8 @@ def load_priors(config: AppConfig, scenario: Scenario):
                                            opening_clearance=task.opening_clearance(scenario).get(ph.name, 0.0)))
         else:
             prior = load_prior(path / "prior", kind="object_object")
-            phases.append(InteractionPhase(ph.name, "object_object", ph.objects[0], ph.objects[1]))
+            phases.append(InteractionPhase(ph.name, "object_object", ph.objects[0], ph.objects[1],
+                                           aperture=task.apertures(scenario).get(ph.name)))
         priors.append(prior)
     return phases, priors
 

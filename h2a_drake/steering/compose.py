@@ -65,6 +65,10 @@ class InteractionPhase:
     #: agent_object only: what the hand keeps clear above the tool's opening (m; 0: nothing), see
     #: :func:`grasp_miss`; from :meth:`~h2a_drake.tasks.base.Task.opening_clearance`.
     opening_clearance: float = 0.0
+    #: object_object only: the tool's opening that the target must pass through where the segment ends
+    #: (:class:`~h2a_drake.tasks.base.Aperture`, in the tool's body frame; None: nothing), see
+    #: :func:`aperture_miss`; from :meth:`~h2a_drake.tasks.base.Task.apertures`.
+    aperture: object = None
 
 
 @dc.dataclass
@@ -85,6 +89,7 @@ class CompositionProblem:
     object_clouds: dict | None = None
     grasp: "GraspTermParams" = dc.field(default_factory=lambda: GraspTermParams())
     overlap: "OverlapTermParams" = dc.field(default_factory=lambda: OverlapTermParams())
+    aperture: "ApertureTermParams" = dc.field(default_factory=lambda: ApertureTermParams())
     #: Called with (assembly, S) after every scoring of the particles (e.g. to draw them as they denoise).
     observer: object = None
 
@@ -126,6 +131,13 @@ class CompositionProblem:
                 scores.terms["overlap"] = overlap
                 scores.weights["overlap"] = self.overlap.weight
                 scores.total = scores.total + self.overlap.weight * overlap
+            apertures = {ph.name: ph.aperture for ph in self.phases if ph.aperture is not None}
+            if apertures:
+                miss = aperture_miss(assembly, self.object_clouds, self.X_W_cloud, self.X_W_body, apertures,
+                                     self.aperture)
+                scores.terms["aperture"] = miss
+                scores.weights["aperture"] = self.aperture.weight
+                scores.total = scores.total + self.aperture.weight * miss
         return assembly, scores
 
     def scorer(self, x0s) -> np.ndarray:
@@ -367,6 +379,20 @@ def grasp_miss(assembly: Assembly, object_clouds: dict, params: GraspTermParams,
     return miss / max(n, 1)
 
 
+def object_object_motions(assembly: Assembly, X_W_cloud: dict):
+    """Yields (index, segment, T_tool, T_target) for each object–object segment in order: T_tool (M,H,4,4)
+    takes the tool's observed cloud to where it is at each waypoint (:func:`~h2a_drake.planning.assembly.
+    tool_cloud_motion`), T_target (M,4,4) the target's observed cloud to where an earlier segment left it
+    (None: it has not moved; PrepareTable's box goes into the bowl the segment before placed)."""
+    moved: dict = {}
+    for index, seg in enumerate(assembly.segments):
+        if seg.kind != OBJECT_OBJECT:
+            continue
+        T_tool = tool_cloud_motion(assembly, index, X_W_cloud)
+        yield index, seg, T_tool, moved.get(seg.target)
+        moved[seg.tool] = T_tool[:, -1]
+
+
 @dc.dataclass
 class OverlapTermParams:
     """The tool–target overlap term of S: does the tool, moved along its object–object segment, pass through
@@ -405,11 +431,7 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
     M = assembly.num_particles
     total = np.zeros(M)
     n = 0
-    moved: dict = {}  # object -> (M,4,4): its observed cloud -> where an earlier segment left it
-    for index, seg in enumerate(assembly.segments):
-        if seg.kind != OBJECT_OBJECT:
-            continue
-        T_tool = tool_cloud_motion(assembly, index, X_W_cloud)  # observed tool points -> at waypoint h
+    for index, seg, T_tool, T_target in object_object_motions(assembly, X_W_cloud):
         H = T_tool.shape[1]
         before = ~(tails[index] if tails and index in tails else last_waypoints(M, H, params.settle_waypoints))
         k = int(before.sum(axis=1).max())  # the tail is a suffix, so the waypoints before it are a prefix
@@ -417,8 +439,8 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
         if k and P is not None and Q is not None and len(P) and len(Q):
             P = _fixed_subset(np.asarray(P, float), params.max_tool_points)
             T = T_tool[:, :k]
-            if seg.target in moved:  # query in the target's observed frame
-                T = np.linalg.inv(moved[seg.target])[:, None] @ T
+            if T_target is not None:  # query in the target's observed frame
+                T = np.linalg.inv(T_target)[:, None] @ T
             pts = np.einsum("mhij,nj->mhni", T[..., :3, :3], P) + T[..., None, :3, 3]  # (M,k,N,3)
             d, _ = cKDTree(np.asarray(Q, float)).query(pts.reshape(-1, 3), distance_upper_bound=params.touch)
             close = np.isfinite(d).reshape(M, k, -1).sum(axis=2)
@@ -426,7 +448,56 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             per = np.minimum(1.0, close / params.points_for_overlap) * w
             total += per.sum(axis=1) / np.maximum(w.sum(axis=1), 1)
             n += 1
-        moved[seg.tool] = T_tool[:, -1]
+    return total / max(n, 1)
+
+
+@dc.dataclass
+class ApertureTermParams:
+    """The aperture term of S: where an object–object segment ends, does the target pass through the tool's
+    opening (a branch through a mug's handle)?
+
+    The tool's catalogue model sits where perception fitted it (``X_W_body``), carried along the segment with
+    its cloud; the target's observed points are read in the tool's body frame at the segment's last waypoint,
+    and those in the task's :class:`~h2a_drake.tasks.base.Aperture` (n_in) and on its rim (n_rim, more than
+    ``tolerance`` beyond the opening's edge: the target runs into the ring) counted. The miss is
+    ``clip(1 − min(1, n_in / points_for_pass) + min(1, n_rim / points_for_pass), 0, 1)``: a branch resting
+    on the top of the handle's hole passes, one through the ring's tube or one beside it does not.
+
+    Why: the object–object prior learns the threading from demos whose cloud frames lean ~1.5 cm towards
+    the camera, against a hole that leaves ~0.7 cm of play on each side of a branch, and nothing else in S
+    sees whether the handle is on the branch or beside it. Beyond the paper's Γ terms, like the grasp
+    term; the task declares the opening (:meth:`~h2a_drake.tasks.base.Task.apertures`)."""
+
+    weight: float = 1.0
+    points_for_pass: float = 3.0
+    tolerance: float = 0.003  # m beyond the opening's edge before a point counts as on the rim (5 mm cells)
+
+
+def aperture_miss(assembly: Assembly, object_clouds: dict, X_W_cloud: dict, X_W_body: dict, apertures: dict,
+                  params: ApertureTermParams) -> np.ndarray:
+    """(M,) in [0, 1], the mean over the object–object segments named in ``apertures`` ({segment name:
+    Aperture}) of how far the target's cloud is from passing through the tool's opening at the segment's end
+    (see :class:`ApertureTermParams`)."""
+    M = assembly.num_particles
+    total = np.zeros(M)
+    n = 0
+    for _, seg, T_tool, T_target in object_object_motions(assembly, X_W_cloud):
+        aperture = apertures.get(seg.name)
+        if aperture is not None:
+            Q = object_clouds.get(seg.target)
+            Q = np.zeros((0, 3)) if Q is None else np.asarray(Q, float).reshape(-1, 3)
+            if T_target is not None:  # where an earlier segment left the target
+                Q = np.einsum("mij,nj->mni", T_target[:, :3, :3], Q) + T_target[:, None, :3, 3]  # (M,N,3)
+            else:
+                Q = np.broadcast_to(Q, (M,) + Q.shape)
+            X_WT_end = T_tool[:, -1] @ np.asarray(X_W_body[seg.tool], float)  # the tool's body at the end
+            X_TW = np.linalg.inv(X_WT_end)
+            P_T = np.einsum("mij,mnj->mni", X_TW[:, :3, :3], Q) + X_TW[:, None, :3, 3]
+            inside, rim = aperture.classify(P_T, params.tolerance)
+            k = params.points_for_pass
+            miss = 1.0 - np.minimum(1.0, inside.sum(axis=1) / k) + np.minimum(1.0, rim.sum(axis=1) / k)
+            total += np.clip(miss, 0.0, 1.0)
+            n += 1
     return total / max(n, 1)
 
 

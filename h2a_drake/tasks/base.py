@@ -66,6 +66,50 @@ def placement_pose(placement: ObjectPlacement, rng: np.random.Generator | None) 
     return RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, TABLE_TOP_Z])
 
 
+@dc.dataclass(frozen=True)
+class Aperture:
+    """An opening of a tool, in the tool's body (catalogue) frame, that the target must pass through.
+
+    A point is *in* the opening when it lies within ``half_thickness`` of the opening's plane (normal ``axis``
+    through ``center``), within ``radius`` of ``center`` in that plane and, where ``side`` is set, on its open
+    side: (p − center)·side ≥ ``side_offset`` (a mug's half ring is closed by the mug's body). It is *on the
+    rim* (inside the ring that bounds the opening) when, in the same slab and side, it lies between
+    ``radius + tolerance`` and ``radius + rim`` of the centre.
+    """
+
+    center: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    radius: float
+    half_thickness: float
+    rim: float = 0.0
+    side: tuple[float, float, float] | None = None
+    side_offset: float = 0.0
+
+    def __post_init__(self):
+        if not (self.radius > 0.0 and self.half_thickness > 0.0 and self.rim >= 0.0):
+            raise ValueError(f"an aperture needs a positive radius and half thickness and a rim >= 0, got "
+                             f"{self.radius}, {self.half_thickness}, {self.rim}")
+        if not np.isclose(np.linalg.norm(self.axis), 1.0, atol=1e-6):
+            raise ValueError(f"aperture axis must be a unit vector, got {self.axis}")
+
+    def classify(self, P: np.ndarray, tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(..., 3) points in the tool's body frame → (in the opening, on its rim), (...,) bool each."""
+        rel = np.asarray(P, float) - np.asarray(self.center, float)
+        n = np.asarray(self.axis, float)
+        along = rel @ n
+        radial = np.linalg.norm(rel - along[..., None] * n, axis=-1)
+        slab = np.abs(along) <= self.half_thickness
+        if self.side is not None:
+            slab &= rel @ np.asarray(self.side, float) >= self.side_offset
+        inside = slab & (radial <= self.radius)
+        rim = slab & (radial >= self.radius + tolerance) & (radial <= self.radius + self.rim)
+        return inside, rim
+
+    def contains(self, P: np.ndarray) -> np.ndarray:
+        """(..., 3) points in the tool's body frame → (...,) bool: in the opening."""
+        return self.classify(P)[0]
+
+
 class Task(abc.ABC):
     """Base class of the three simulated tasks."""
 
@@ -109,6 +153,11 @@ class Task(abc.ABC):
     def opening_clearance(self, scenario: Scenario) -> dict[str, float]:
         """Agent–object phase name → how far (m) the hand must keep clear above the tool's opening, for a
         tool whose contents must leave it (default: none). The grasp term of S enforces it."""
+        return {}
+
+    def apertures(self, scenario: Scenario) -> dict[str, "Aperture"]:
+        """Object–object phase name → the tool's opening that the target must pass through where the phase ends
+        (default: none), e.g. a mug's handle onto a branch. The aperture term of S enforces it."""
         return {}
 
     def add_extra_models(self, plant: MultibodyPlant, scenario: Scenario) -> None:

@@ -25,7 +25,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 
 from h2a_drake.config import Scenario
-from h2a_drake.tasks.base import TABLE_TOP_Z, Outcome, Phase, PhaseType, Task
+from h2a_drake.tasks.base import TABLE_TOP_Z, Aperture, Outcome, Phase, PhaseType, Task
 
 #: Geometries closer than this (m) count as touching (hydroelastic contact penetrates ~1 mm).
 TOUCH_DISTANCE = 0.002
@@ -78,6 +78,24 @@ def branch_threading(X_WM: RigidTransform, X_WT: RigidTransform, mug_info, tree_
     return Threading(index, s, q, ring_distance, bool(inside and on_branch))
 
 
+#: The scene clouds' voxel (m): the aperture's slab is this much thicker than the handle's tube on each side.
+CLOUD_VOXEL = 0.005
+
+
+def handle_aperture(model: str) -> Aperture:
+    """The free hole of a mug model's handle, in the mug's body frame (see :class:`Aperture`)."""
+    from h2a_drake.assets.objects import object_info
+
+    info = object_info(model)
+    c = np.asarray(info.handle_center, float)
+    outward = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
+    return Aperture(center=tuple(float(v) for v in c), axis=tuple(float(v) for v in info.handle_axis),
+                    radius=float(info.handle_radius - info.handle_tube_radius),
+                    half_thickness=float(info.handle_tube_radius + CLOUD_VOXEL), rim=float(2 * info.handle_tube_radius),
+                    side=tuple(float(v) for v in outward),
+                    side_offset=float(info.outer_radius - np.hypot(c[0], c[1])))
+
+
 def _is_capsule(shape) -> bool:
     from pydrake.geometry import Capsule
 
@@ -93,6 +111,12 @@ class HangMugTree(Task):
     )
     tool = "mug"
     target = "tree"
+
+    def apertures(self, scenario: Scenario) -> dict[str, Aperture]:
+        """The hang ends with a branch through the handle: the hole between the half ring and the mug's body,
+        from the catalogue model that perception fits (a slab one voxel thicker than the ring's tube, so
+        that the observed branch's 5 mm cells fall in it), the ring's tube its rim."""
+        return {"hang": handle_aperture(scenario.object(self.tool).model)}
 
     # ---- geometry helpers -----------------------------------------------------------------------------
     @staticmethod

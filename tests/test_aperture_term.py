@@ -1,0 +1,109 @@
+"""The aperture term of S (steering.compose.aperture_miss) and HangMugTree's handle aperture.
+
+Why it exists: on HangMugTree S1 (session 7) the hang prior's final particles put the handle 1.8–3.4 cm
+from the ring's centre and S had no term that told a handle on the branch from one beside it.
+"""
+
+import types
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from h2a_drake.assets.objects import object_info
+from h2a_drake.planning.assembly import AGENT_OBJECT, OBJECT_OBJECT
+from h2a_drake.steering.compose import ApertureTermParams, aperture_miss
+from h2a_drake.tasks import get_task
+from h2a_drake.tasks.base import Aperture
+from h2a_drake.tasks.hang_mug_tree import Threading, branch_threading, handle_aperture
+from h2a_drake.video.demos import handle_rest_point
+
+H = 16
+
+
+def _pose(p) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, 3] = p
+    return X
+
+
+def _rod(x: float, z: float, radius=0.0045, length=0.2, n=4000) -> np.ndarray:
+    """A branch's surface along +y from y = -0.1, its axis at (x, ·, z)."""
+    rng = np.random.default_rng(1)
+    a, y = rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.1, length - 0.1, n)
+    return np.c_[x + radius * np.cos(a), y, z + radius * np.sin(a)]
+
+
+def _assembly(body_ends: list, X_W_body0: np.ndarray, X_W_cloud0: np.ndarray):
+    """The mug's agent–object then object–object segment, ending with its body at each of ``body_ends``
+    (one particle each; the segment moves straight down onto it)."""
+    X_AE = _pose([0.0, 0.0, 0.12])
+    paths = []
+    for B_end in body_ends:
+        A_end = B_end @ np.linalg.inv(X_W_body0) @ X_W_cloud0  # the cloud frame where the body ends at B_end
+        paths.append(np.stack([_pose([0, 0, 0.1 * (1 - s)]) @ A_end for s in np.linspace(0, 1, H)]))
+    X_WA = np.stack(paths)
+    X_WE = X_WA @ X_AE
+    M = len(body_ends)
+    segments = [types.SimpleNamespace(name="grasp", kind=AGENT_OBJECT, tool="mug", target=None),
+                types.SimpleNamespace(name="hang", kind=OBJECT_OBJECT, tool="mug", target="tree")]
+    return types.SimpleNamespace(num_particles=M, segments=segments, X_WE=[X_WE[:, :1].repeat(H, 1), X_WE],
+                                 grasps={"mug": np.repeat(X_AE[None], M, axis=0)})
+
+
+def test_the_handle_aperture_is_the_hole_between_ring_and_body():
+    info = object_info("mug")
+    ap = handle_aperture("mug")
+    c = np.asarray(info.handle_center)
+    hole = np.array([(info.outer_radius + c[0] + info.handle_radius - info.handle_tube_radius) / 2, 0.0, c[2]])
+    inside_body = np.array([info.outer_radius - 0.005, 0.0, c[2]])
+    beyond_ring = np.array([c[0] + info.handle_radius + 0.003, 0.0, c[2]])
+    off_plane = hole + [0.0, ap.half_thickness + 0.002, 0.0]
+    assert ap.contains(np.stack([hole, inside_body, beyond_ring, off_plane])).tolist() == [True, False, False, False]
+    assert get_task("hang_mug_tree").apertures(types.SimpleNamespace(object=lambda n: types.SimpleNamespace(
+        model="mug"))) == {"hang": ap}
+    assert get_task("pour_in_bowl").apertures(None) == {}
+    with pytest.raises(ValueError, match="unit vector"):
+        Aperture((0, 0, 0), (0, 2, 0), 0.02, 0.01)
+
+
+def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_its_body_misses():
+    info = object_info("mug")
+    rod_x, rod_z = 0.60, 0.30
+    tree = _rod(rod_x, rod_z)
+    q = handle_rest_point(info, 0.0045, (0.0, 1.0, 0.0))  # where a hung mug's handle rests on a branch along y
+    B_on = _pose([rod_x - q[0], 0.02, rod_z - q[2]])
+    cases = {
+        "on": B_on,
+        "on the ring": _pose([0, 0, -0.012]) @ B_on,  # the mug 12 mm lower: the branch in the ring's tube
+        "into the body": _pose([0.03, 0, 0]) @ B_on,  # the branch 3 cm further in: through the mug's wall
+        "beside the ring": _pose([-0.035, 0, 0]) @ B_on,  # the handle's ring passes outside the branch
+        "past the tip": _pose([0, 0.2, 0]) @ B_on,  # the branch ends before the handle
+    }
+    X_W_body0 = _pose([0.4, 0.2, 0.0])
+    X_W_cloud0 = _pose([0.41, 0.2, 0.012])  # the cloud frame: centroid leans to the handle, above the table
+    assembly = _assembly(list(cases.values()), X_W_body0, X_W_cloud0)
+    miss = aperture_miss(assembly, {"mug": np.zeros((0, 3)), "tree": tree}, {"mug": X_W_cloud0, "tree": np.eye(4)},
+                         {"mug": X_W_body0, "tree": np.eye(4)}, {"hang": handle_aperture("mug")},
+                         ApertureTermParams())
+    assert dict(zip(cases, miss.round(3).tolist())) == {"on": 0.0, "on the ring": 1.0, "into the body": 1.0,
+                                                       "beside the ring": 1.0, "past the tip": 1.0}
+    # The success predicate agrees, but for the rod inside the ring (it only asks for the hole's outline):
+    # a tree whose one branch is that rod threads the handle in "on" and "on the ring".
+    tree_info = types.SimpleNamespace(branches=(types.SimpleNamespace(root=(rod_x, -0.1, rod_z), direction=(0, 1, 0),
+                                                                      length=0.2),))
+    threaded = [branch_threading(RigidTransform(B), RigidTransform(), info, tree_info, 0).threaded
+                for B in cases.values()]
+    assert threaded == [True, True, False, False, False]
+    assert isinstance(branch_threading(RigidTransform(B_on), RigidTransform(), info, tree_info, 0), Threading)
+
+
+def test_no_target_points_is_a_miss_and_only_named_segments_count():
+    X0 = np.eye(4)
+    assembly = _assembly([_pose([0.5, 0.0, 0.2])], X0, X0)
+    (miss,) = aperture_miss(assembly, {"tree": np.zeros((0, 3))}, {"mug": X0, "tree": X0}, {"mug": X0},
+                            {"hang": handle_aperture("mug")}, ApertureTermParams())
+    assert miss == 1.0
+    (none,) = aperture_miss(assembly, {"tree": np.zeros((0, 3))}, {"mug": X0, "tree": X0}, {"mug": X0},
+                            {"other": handle_aperture("mug")}, ApertureTermParams())
+    assert none == 0.0
