@@ -156,8 +156,9 @@ def _register_make_demos(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scenarios", type=Path, default=None, help="scenarios YAML (default diagrams/<task>.scenarios.yaml)")
     p.add_argument("--phase", default=None, help="object-object skeleton phase to demonstrate (default: the first)")
     p.add_argument("--layout-offset", type=int, default=DEMO_LAYOUT_OFFSET, metavar="N",
-                   help=f"demo k lays the objects out as trial k+N would (default {DEMO_LAYOUT_OFFSET}: no demo shares "
-                        "a layout with an evaluated trial; 0 reproduces the demos of the priors shipped before session 7)")
+                   help=f"demo k lays the objects out as trial k+N would (default {DEMO_LAYOUT_OFFSET}: no demo "
+                        "shares a layout with an evaluated trial; 0 reproduces the demos of the priors shipped "
+                        "before session 7)")
     p.set_defaults(func=_run_make_demos)
 
 

@@ -91,8 +91,8 @@ def handle_aperture(model: str) -> Aperture:
     outward = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
     return Aperture(center=tuple(float(v) for v in c), axis=tuple(float(v) for v in info.handle_axis),
                     radius=float(info.handle_radius - info.handle_tube_radius),
-                    half_thickness=float(info.handle_tube_radius + CLOUD_VOXEL), rim=float(2 * info.handle_tube_radius),
-                    side=tuple(float(v) for v in outward),
+                    half_thickness=float(info.handle_tube_radius + CLOUD_VOXEL),
+                    rim=float(2 * info.handle_tube_radius), side=tuple(float(v) for v in outward),
                     side_offset=float(info.outer_radius - np.hypot(c[0], c[1])))
 
 
