@@ -10,7 +10,8 @@ whose handle a branch threads, their ring distance and arc length along the bran
 branch 1.7 cm from the ring's centre, 55–70 % out along it), the same for the chosen composition, and the
 share that the aperture term of S passes. The ground truth is used to measure only.
 
-``--no-aperture`` runs steering without the aperture term (its weight 0), to measure what it adds.
+``--no-aperture`` runs steering without the aperture term (no phase carries an aperture), to measure what it
+adds.
 """
 
 from __future__ import annotations
@@ -22,15 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from h2a_drake.commands._common import parse_seeds
 from h2a_drake.paths import REPO_ROOT
-
-
-def parse_seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b or a) + 1))
-    return out
 
 
 def hang_particles(scenario_file: Path, name: str, seed: int, priors: Path, aperture: bool = True) -> dict:

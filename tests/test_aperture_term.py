@@ -12,6 +12,7 @@ from pydrake.math import RigidTransform
 
 from h2a_drake.assets.objects import object_info
 from h2a_drake.planning.assembly import AGENT_OBJECT, OBJECT_OBJECT
+from h2a_drake.solvers.privileged_hang_mug_tree import hole_middle_x
 from h2a_drake.steering.compose import ApertureTermParams, aperture_miss
 from h2a_drake.tasks import get_task
 from h2a_drake.tasks.base import Aperture
@@ -55,7 +56,7 @@ def test_the_handle_aperture_is_the_hole_between_ring_and_body():
     info = object_info("mug")
     ap = handle_aperture("mug")
     c = np.asarray(info.handle_center)
-    hole = np.array([(info.outer_radius + c[0] + info.handle_radius - info.handle_tube_radius) / 2, 0.0, c[2]])
+    hole = np.array([hole_middle_x(info), 0.0, c[2]])
     inside_body = np.array([info.outer_radius - 0.005, 0.0, c[2]])
     beyond_ring = np.array([c[0] + info.handle_radius + 0.003, 0.0, c[2]])
     off_plane = hole + [0.0, ap.half_thickness + 0.002, 0.0]

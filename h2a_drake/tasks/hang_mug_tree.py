@@ -56,6 +56,13 @@ class Threading:
     threaded: bool
 
 
+def handle_outward(mug_info) -> np.ndarray:
+    """The horizontal unit vector, in the mug frame, along which the handle's half ring bulges out of the body
+    (radially outward through the ring's centre)."""
+    c = np.asarray(mug_info.handle_center, float)
+    return np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
+
+
 def branch_threading(X_WM: RigidTransform, X_WT: RigidTransform, mug_info, tree_info, index: int) -> Threading:
     """Whether branch ``index`` of the tree at ``X_WT`` threads the handle of the mug at ``X_WM``."""
     branch = tree_info.branches[index]
@@ -71,8 +78,7 @@ def branch_threading(X_WM: RigidTransform, X_WT: RigidTransform, mug_info, tree_
     q = root_M + s * d_M
     rel = q - c
     ring_distance = float(np.linalg.norm(rel - (rel @ n) * n))
-    # The half ring bulges out of the body along the mug's +x (radially outward through the centre).
-    outward = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
+    outward = handle_outward(mug_info)
     inside = ring_distance < mug_info.handle_radius and float(rel @ outward) > -mug_info.handle_tube_radius
     on_branch = -0.005 <= s <= branch.length + 0.005
     return Threading(index, s, q, ring_distance, bool(inside and on_branch))
@@ -88,7 +94,7 @@ def handle_aperture(model: str) -> Aperture:
 
     info = object_info(model)
     c = np.asarray(info.handle_center, float)
-    outward = np.array([c[0], c[1], 0.0]) / max(np.hypot(c[0], c[1]), 1e-9)
+    outward = handle_outward(info)
     return Aperture(center=tuple(float(v) for v in c), axis=tuple(float(v) for v in info.handle_axis),
                     radius=float(info.handle_radius - info.handle_tube_radius),
                     half_thickness=float(info.handle_tube_radius + CLOUD_VOXEL),
