@@ -124,3 +124,33 @@ def test_no_demo_shares_its_layout_with_the_trial_of_its_seed(small_demo):
     demo = task.sample_object_poses(scenario, e["layout_seed"])["bowl"].GetAsMatrix4()
     np.testing.assert_allclose(gt["X_WB"], demo, atol=1e-12)
     assert np.linalg.norm(gt["X_WB"][:3, 3] - trial[:3, 3]) > 1e-3
+
+
+def test_a_hang_demo_camera_sees_the_whole_mug_tree(tmp_path):
+    """Before session 8 a demo camera had to see only the target's foot: tall trees were cut off."""
+    from h2a_drake.video.demos import _project, target_extent_points
+
+    params = DemoParams(n_frames=4, width=320, height=240, focal=307.5)
+    e = make_demos("hang_mug_tree", ["S1"], 1, tmp_path, params, seed=0, show_progress=False)[0]
+    gt = np.load(tmp_path / e["ground_truth"])
+    corners = target_extent_points(object_info(e["target_model"]), gt["X_WB"])
+    assert np.ptp(corners[:, 2]) > 0.35  # the tree's full height
+    uv, z = _project(gt["K"], gt["X_WC"], corners)
+    assert np.all(z > 0.2) and np.all((uv > 0) & (uv < [320, 240]))
+
+
+def test_fitting_distance_fits_the_points_in_the_image():
+    from h2a_drake.station import look_at
+    from h2a_drake.video.demos import _project, fitting_distance
+
+    K = np.array([[307.5, 0, 160], [0, 307.5, 120], [0, 0, 1.0]])
+    pts = np.random.default_rng(0).uniform(-0.2, 0.2, (200, 3)) + [0.5, 0.0, 0.2]
+    d = fitting_distance(K, 320, 240, pts, margin_px=10)
+    c = pts.mean(0)
+    for direction in ([1, 0, 0.5], [0, -1, 0.8], [-1, 1, 0.3]):
+        u = np.asarray(direction, float) / np.linalg.norm(direction)
+        uv, z = _project(K, look_at(c + d * u, c).GetAsMatrix4(), pts)
+        assert np.all(z > 0) and np.all((uv > 10) & (uv < [310, 230]))
+    # and no further than needed: at 70 % of it some point leaves the image
+    uv, _ = _project(K, look_at(c + 0.7 * d * np.array([1, 0, 0.0]), c).GetAsMatrix4(), pts)
+    assert not np.all((uv > 0) & (uv < [320, 240]))

@@ -144,3 +144,25 @@ def test_dataset_build(demo, tmp_path):
     failed = manifest["meta"]["failed"]
     assert failed[0]["source"].endswith("broken.mcap") and "frame" in failed[0]["error"]
     assert not (tmp_path / "ds" / "broken.npz").exists()
+
+
+def test_object_cloud_keeps_a_tall_thin_target_whole_and_drops_strays():
+    """A mug tree's points lie mostly on its base: the old median-distance filter cut its post above 21 cm
+    and every branch with it."""
+    from h2a_drake.video.extract import _robust_cloud
+
+    rng = np.random.default_rng(0)
+    r, a = 0.08 * np.sqrt(rng.uniform(size=6000)), rng.uniform(0, 2 * np.pi, 6000)
+    base = np.c_[r * np.cos(a), r * np.sin(a), rng.uniform(0, 0.015, 6000)]
+    a = rng.uniform(0, 2 * np.pi, 1500)
+    post = np.c_[0.012 * np.cos(a), 0.012 * np.sin(a), rng.uniform(0.015, 0.4, 1500)]
+    s = rng.uniform(0, 0.12, 300)
+    branch = np.c_[0.012 + 0.866 * s, rng.normal(0, 0.002, 300), 0.3 + 0.5 * s]
+    strays = rng.uniform(-1, 1, (20, 3)) * 0.05 + [0.4, 0.4, 0.3]
+    P = np.concatenate([base, post, branch, strays, [[np.nan, 0, 0]]])
+    kept = _robust_cloud(P, 100_000, rng)
+    key = {tuple(p) for p in kept.round(9)}
+    has = lambda Q: np.mean([tuple(q) in key for q in Q.round(9)])  # noqa: E731
+    assert has(post[post[:, 2] > 0.3]) == 1.0 and has(branch) == 1.0 and has(base) == 1.0
+    assert has(strays) == 0.0 and np.isfinite(kept).all()
+    assert len(_robust_cloud(P, 500, rng)) == 500

@@ -495,15 +495,34 @@ def tool_target_names(task, phase: str | None = None) -> tuple[str, str]:
     return phases[0].objects[0], phases[0].objects[1].split(".")[0]
 
 
-def _camera_candidates(rng, centre, axis_xy, params: DemoParams):
+def _camera_candidates(rng, centre, axis_xy, params: DemoParams, min_distance: float = 0.0):
     from h2a_drake.station import look_at
 
     perp = np.arctan2(axis_xy[1], axis_xy[0]) + np.pi / 2 * rng.choice([-1.0, 1.0])
     az = perp + rng.uniform(-0.6, 0.6)
     el = np.radians(rng.uniform(*params.camera_elevation_deg))
-    dist = rng.uniform(*params.camera_distance)
+    lo, hi = params.camera_distance
+    dist = rng.uniform(lo, hi) + max(0.0, min_distance - lo)
     eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     return look_at(eye, centre + rng.normal(0, 0.02, 3)).GetAsMatrix4()
+
+
+def target_extent_points(target, X_WB: np.ndarray) -> np.ndarray:
+    """(8, 3) world corners of the target's visual bounding box: a demo camera must see all of them. Before
+    session 8 the camera had to see only the target's origin (the foot of a mug tree), and the demos' trees
+    were cut off above 21 cm, below every branch: the hang prior never saw a branch in its conditioning."""
+    lo, hi = np.asarray(target.aabb_min, float), np.asarray(target.aabb_max, float)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    return corners @ X_WB[:3, :3].T + X_WB[:3, 3]
+
+
+def fitting_distance(K: np.ndarray, width: int, height: int, points_W: np.ndarray, margin_px: float) -> float:
+    """The camera distance (m) at which a sphere round ``points_W`` fits the image's smaller half-angle less
+    ``margin_px``: demo cameras of tall targets stand back at least this far."""
+    c = points_W.mean(0)
+    r = float(np.max(np.linalg.norm(points_W - c, axis=1)))
+    half = min((0.5 * width - margin_px) / K[0, 0], (0.5 * height - margin_px) / K[1, 1])
+    return r * np.sqrt(1.0 + 1.0 / half ** 2)
 
 
 def _project(K, X_WC, p_W):
@@ -571,14 +590,22 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
         scene = DemoScene(tool_model, target_model, Path(work), params, seed=seed,
                           extra={f"other_{k}": m for k, m in others.items()})
         static = {f"other_{k}": X_WO[k] for k in others}
-        # camera: the interaction centre seen from the side; retry until both objects are well in view
+        # camera: the interaction centre seen from the side; retry until both objects are well in view: the
+        # tool's whole path and the target's whole bounding box (a tall target pushes the camera back)
         p_tool = motion.X_WA[:, :3, 3]
         centre = 0.5 * (p_tool.mean(0) + X_WB[:3, 3]) + [0.0, 0.0, 0.05]
+        margin = 40 * params.width / 640
+        corners = target_extent_points(target, X_WB)
+        seen = np.concatenate([p_tool, X_WB[None, :3, 3], corners])
+        d_min = fitting_distance(scene.K, params.width, params.height, np.concatenate([corners, centre[None]]),
+                                 margin / 2) if corners[:, 2].max() - corners[:, 2].min() > 0.25 else 0.0
         for attempt in range(60):
-            X_WC = _camera_candidates(rng, centre, p_tool[0, :2] - X_WB[:3, 3][:2], params)
-            uv, z = _project(scene.K, X_WC, np.concatenate([p_tool, X_WB[None, :3, 3]]))
-            margin = 40 * params.width / 640
-            if not (np.all(z > 0.2) and np.all((uv > margin) & (uv < [params.width - margin, params.height - margin]))):
+            X_WC = _camera_candidates(rng, centre, p_tool[0, :2] - X_WB[:3, 3][:2], params, d_min)
+            uv, z = _project(scene.K, X_WC, seen)
+            n = p_tool.shape[0] + 1
+            inside = (uv > margin) & (uv < [params.width - margin, params.height - margin])
+            inside_box = (uv[n:] > margin / 2) & (uv[n:] < [params.width - margin / 2, params.height - margin / 2])
+            if not (np.all(z > 0.2) and np.all(inside[:n]) and np.all(inside_box)):
                 continue
             X_AH = grasp_pose(tool, grasp_side(kind, motion, X_WC, rng))
             X_WH = hand_poses(motion, X_AH, rng)

@@ -200,13 +200,28 @@ def extract(recording: Recording | str | os.PathLike, tool: Prompt | str, target
                       metadata=dict(rec.metadata), timings=timings)
 
 
+#: An object's cloud is its largest DBSCAN cluster (open3d; ``CLUSTER_EPS_M`` apart, ``CLUSTER_MIN_POINTS``
+#: neighbours): isolated strays are noise, and parts not connected to the object are dropped.
+CLUSTER_EPS_M = 0.03
+CLUSTER_MIN_POINTS = 6
+
+
 def _robust_cloud(p: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Drops points far from the median (beyond 3x the median distance) and keeps at most ``n``."""
+    """The largest connected cluster of ``p`` (strays dropped), at most ``n`` points.
+
+    Until session 8 this dropped every point beyond 3x the median distance from the median point. That
+    suits a compact object, but a mug tree's points lie mostly on its base disc, so everything above 21 cm,
+    every branch included, was cut from the demos' target clouds, and the hang prior learnt with no branch
+    in its conditioning. Connectivity keeps thin, far parts that belong to the object (a neighbour-density
+    filter, tried too, removed half of a foreshortened branch's points)."""
+    import open3d as o3d
+
     p = p[np.all(np.isfinite(p), axis=1)]
-    if len(p) == 0:
-        return p
-    d = np.linalg.norm(p - np.median(p, axis=0), axis=1)
-    p = p[d <= 3.0 * max(np.median(d), 1e-3)]
+    if len(p) > CLUSTER_MIN_POINTS:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.astype(np.float64)))
+        labels = np.asarray(pc.cluster_dbscan(eps=CLUSTER_EPS_M, min_points=CLUSTER_MIN_POINTS))
+        if (labels >= 0).any():
+            p = p[labels == np.bincount(labels[labels >= 0]).argmax()]
     if len(p) > n:
         p = p[rng.choice(len(p), n, replace=False)]
     return p
