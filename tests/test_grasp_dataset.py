@@ -145,3 +145,25 @@ def test_gen_grasps_refuses_an_unknown_approach_opening(tmp_path, capsys):
     assert e.value.code == 2
     assert "--approach-open: invalid choice: 'wide'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_grasp_dataset_merges_folders_into_one_group_per_object(tmp_path):
+    """A second gen-grasps run for an object whose grasps are rare adds to that object's group."""
+    from h2a_drake.cli import main
+    from h2a_drake.priors.dataset import load_dataset
+
+    rng = np.random.default_rng(0)
+    for folder, obj, k in (("a", "cup", 5), ("a", "bowl_wide", 2), ("b", "bowl_wide", 8)):
+        P = rng.uniform(-0.05, 0.05, (64, 3))
+        write_dro(tmp_path / folder / "dro" / f"{obj}.npz", P_A=P, X_AE=approach_trajectory(_grasps(k, seed=k)),
+                  width=np.full(k, 0.02), width_open=np.full(k, 0.08), kind=np.zeros(k, int),
+                  candidate=np.arange(k), meta={"object": obj, "hand": "panda"})
+    assert main(["grasp-dataset", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ds")]) == 0
+    manifest = json.loads((tmp_path / "ds" / "manifest.json").read_text())
+    groups = [s["group"] for s in manifest["samples"]]
+    assert groups.count("cup") == 5 and groups.count("bowl_wide") == 10
+    assert load_dataset(tmp_path / "ds", num_points=16, kind="agent_object").X.shape[0] == 15
+    # a folder with no D_ro files among them is named
+    (tmp_path / "empty").mkdir()
+    assert main(["grasp-dataset", str(tmp_path / "a"), str(tmp_path / "empty"), "--out", str(tmp_path / "d2")]) == 2
+    assert not (tmp_path / "d2").exists()

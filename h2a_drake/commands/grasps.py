@@ -9,7 +9,8 @@ from pathlib import Path
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("grasp-dataset", help="turn D_ro (gen-grasps output) into an agent-object prior dataset")
-    p.add_argument("dro", type=Path, metavar="DRO_DIR")
+    p.add_argument("dro", type=Path, nargs="+", metavar="DRO_DIR",
+                   help="gen-grasps output folder(s); an object's grasps from several folders are one group")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--heldout-every", type=int, default=5)
     p.set_defaults(func=_run_grasp_dataset)
@@ -62,6 +63,6 @@ def _run(args: argparse.Namespace) -> int:
 def _run_grasp_dataset(args) -> int:
     from h2a_drake.grasping.dataset import to_prior_dataset
 
-    out = to_prior_dataset(args.dro, args.out, heldout_every=args.heldout_every)
+    out = to_prior_dataset(list(args.dro), args.out, heldout_every=args.heldout_every)
     print(f"wrote agent-object prior dataset {out}")
     return 0

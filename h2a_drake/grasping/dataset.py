@@ -158,21 +158,29 @@ __all__ = ["H", "DRO_FORMAT_VERSION", "approach_trajectory", "random_rigid_trans
            "load_dro", "iter_samples", "graspgen_dict", "write_graspgen"]
 
 
-def to_prior_dataset(dro_dir: str | Path, out_dir: str | Path, *, heldout_every: int = 5, hand: str | None = None,
+def to_prior_dataset(dro_dir: str | Path | list, out_dir: str | Path, *, heldout_every: int = 5, hand: str | None = None,
                      max_points: int = 1024, seed: int = 0) -> Path:
     """D_ro (``dro/<object>.npz``) -> the agent–object prior's dataset (:mod:`h2a_drake.priors.dataset`).
 
     One sample per verified grasp: the object's cloud in its body frame, the 16-pose approach τ^e and the
     grasp width, grouped by object (``train.balance_groups`` draws the objects equally often however many
-    grasps each has). Every ``heldout_every``-th grasp of each object is held out. The priors apply rigid
+    grasps each has). Every ``heldout_every``-th grasp of each object file is held out. The priors apply rigid
     augmentation themselves while training, so the stored augmentations are not expanded here.
+
+    ``dro_dir`` may be a list of D_ro folders (say a second ``gen-grasps`` run with more candidates for an
+    object whose grasps are rare): their files are read in the order given and an object's grasps from
+    several folders form one group.
     """
     from h2a_drake.priors.dataset import write_dataset
 
-    dro_dir = Path(dro_dir)
-    files = sorted((dro_dir / "dro").glob("*.npz")) if (dro_dir / "dro").is_dir() else sorted(dro_dir.glob("*.npz"))
-    if not files:
-        raise H2AError(f"{dro_dir}: no D_ro files (dro/<object>.npz)")
+    dirs = [Path(d) for d in (dro_dir if isinstance(dro_dir, (list, tuple)) else [dro_dir])]
+    files = []
+    for d in dirs:
+        found = sorted((d / "dro").glob("*.npz")) if (d / "dro").is_dir() else sorted(d.glob("*.npz"))
+        if not found:
+            raise H2AError(f"{d}: no D_ro files (dro/<object>.npz)")
+        files += found
+    dro_dir = ",".join(str(d) for d in dirs)
     rng = np.random.default_rng(seed)
     samples, splits, sources = [], [], []
     hands = set()
