@@ -40,6 +40,9 @@ class AppConfig:
     hand: str = "panda"
     priors_dir: Path = PRIORS_DIR
     settle_time_s: float = 3.0
+    #: A scene still moving after ``settle_time_s`` (the predicate's ``still_moving``: a mug swinging on its
+    #: branch, a stack rocking) is watched this much longer, polled every ``REST_POLL_S``, before it is judged.
+    rest_timeout_s: float = 6.0
     velocity_scale: float = 0.35
     acceleration_scale: float = 0.3
 
@@ -236,6 +239,25 @@ class RunResult:
         return d
 
 
+#: How often (simulated s) a scene still moving is judged again, see :attr:`AppConfig.rest_timeout_s`.
+REST_POLL_S = 0.5
+
+
+def advance_until_judged(simulator, judge, t_end: float, rest_timeout_s: float, poll_s: float = REST_POLL_S):
+    """Advances ``simulator`` to ``t_end`` and returns ``judge()`` (an :class:`~h2a_drake.tasks.base.Outcome`).
+    While the verdict is ``still_moving`` it advances ``poll_s`` more and judges again, up to ``rest_timeout_s``
+    past ``t_end``: a mug released onto a branch swings for a few seconds before it hangs still, and is judged
+    once it has come to rest (or is still moving at the timeout). Every other verdict is final at once."""
+    simulator.AdvanceTo(t_end)
+    outcome = judge()
+    t, t_last = t_end, t_end + max(rest_timeout_s, 0.0)
+    while not outcome.success and outcome.reason.startswith("still_moving") and t < t_last - 1e-9:
+        t = min(t + poll_s, t_last)
+        simulator.AdvanceTo(t)
+        outcome = judge()
+    return outcome
+
+
 def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None, mcap_path: Path | None = None,
               phases=None, priors=None) -> RunResult:
     """Builds station and app for (scenario, seed), plans, executes in simulation, judges."""
@@ -290,12 +312,14 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
             publish_plan(meshcat, np.concatenate([steering._kin.tcp_pose(p.q)[:, :3, 3] for p in plan.phases]))
             meshcat.StartRecording()
             animate_particles(meshcat, steering.particle_paths)
-        simulator.AdvanceTo(duration + config.settle_time_s)
+        plant = station.GetSubsystemByName("plant")
+        task = get_task(scenario.task)
+        outcome = advance_until_judged(
+            simulator, lambda: task.check_success(plant, plant.GetMyContextFromRoot(root), scenario),
+            duration + config.settle_time_s, config.rest_timeout_s)
         if meshcat is not None:
             meshcat.StopRecording()
             meshcat.PublishRecording()
-        plant = station.GetSubsystemByName("plant")
-        outcome = get_task(scenario.task).check_success(plant, plant.GetMyContextFromRoot(root), scenario)
         if log is not None:
             log.json("/trial/outcome", root.get_time(), outcome.to_json())
         failure = None if outcome.success else {"stage": "execution", "reason": outcome.reason}
