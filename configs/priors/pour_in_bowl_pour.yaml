@@ -8,6 +8,10 @@
 # 8000 steps, not 3000: the held-out loss is lowest near 3000 (0.12; 0.19 at 8000), but at 3000 the samples'
 # final tilt spread over 66-112 deg (10th-90th percentile) against the data's 87-117 (low tilts do not pour);
 # at 8000 they sit at 96-121 against the data's 91-123 (session 3, with the contrast-normalised tracker).
+# Code: these commands reproduce this prior's demos and data with the code of commit 7bd70f1 (session 7). Session 8
+# changed what make-demos and dataset build produce: a demo camera must see the target's whole bounding box
+# (10 of these 48 demos get another camera), and the extraction keeps an object's largest connected cluster instead of the points within 3x the
+# median distance of its median point. The prior was not rebuilt in session 8.
 data: data/priors/pour_in_bowl_pour
 out: models/priors/pour_in_bowl_pour
 prior:

@@ -6,6 +6,10 @@
 # (--layout-offset 0: these demos share their layouts with trials of seeds 0-15; evaluate this prior on
 # seeds >= 100 for layouts it never saw, see the README.)
 #   h2a dataset build data/demos/prepare_table_place_bowl --out data/priors/prepare_table_place_bowl --jobs 1
+# Code: these commands reproduce this prior's demos and data with the code of commit 7bd70f1 (session 7). Session 8
+# changed what make-demos and dataset build produce: a demo camera must see the target's whole bounding box
+# (3 of these demos get another camera), and the extraction keeps an object's largest connected cluster instead of the points within 3x the
+# median distance of its median point. The prior was not rebuilt in session 8.
 data: data/priors/prepare_table_place_bowl
 out: models/priors/prepare_table_place_bowl
 prior:

@@ -4,6 +4,10 @@
 # (--layout-offset 0: these demos share their layouts with trials of seeds 0-13; evaluate this prior on
 # seeds >= 100 for layouts it never saw, see the README.)
 #   h2a dataset build data/demos/prepare_table_place_box --out data/priors/prepare_table_place_box --jobs 1
+# Code: these commands reproduce this prior's demos and data with the code of commit 7bd70f1 (session 7). Session 8
+# changed what make-demos and dataset build produce: a demo camera must see the target's whole bounding box
+# (1 of these demos gets another camera), and the extraction keeps an object's largest connected cluster instead of the points within 3x the
+# median distance of its median point. The prior was not rebuilt in session 8.
 data: data/priors/prepare_table_place_box
 out: models/priors/prepare_table_place_box
 prior:
