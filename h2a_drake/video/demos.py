@@ -509,11 +509,16 @@ def _camera_candidates(rng, centre, axis_xy, params: DemoParams, min_distance: f
 
 def target_extent_points(target, X_WB: np.ndarray) -> np.ndarray:
     """(8, 3) world corners of the target's visual bounding box: a demo camera must see all of them. Before
-    session 8 the camera had to see only the target's origin (the foot of a mug tree), and the demos' trees
-    were cut off above 21 cm, below every branch: the hang prior never saw a branch in its conditioning."""
+    session 8 the camera had to see only the target's origin (the foot of a mug tree), so the top of a tree
+    could leave the image."""
     lo, hi = np.asarray(target.aabb_min, float), np.asarray(target.aabb_max, float)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     return corners @ X_WB[:3, :3].T + X_WB[:3, 3]
+
+
+#: A target taller than this (m) sets a minimum camera distance (:func:`fitting_distance`); smaller ones keep
+#: the sampled distance, so the demos of the bowls and cups are drawn as before.
+TALL_TARGET_M = 0.25
 
 
 def fitting_distance(K: np.ndarray, width: int, height: int, points_W: np.ndarray, margin_px: float) -> float:
@@ -598,7 +603,7 @@ def make_demo(task_name: str, variant: str, seed: int, out_dir: str | os.PathLik
         corners = target_extent_points(target, X_WB)
         seen = np.concatenate([p_tool, X_WB[None, :3, 3], corners])
         d_min = fitting_distance(scene.K, params.width, params.height, np.concatenate([corners, centre[None]]),
-                                 margin / 2) if corners[:, 2].max() - corners[:, 2].min() > 0.25 else 0.0
+                                 margin / 2) if np.ptp(corners[:, 2]) > TALL_TARGET_M else 0.0
         for attempt in range(60):
             X_WC = _camera_candidates(rng, centre, p_tool[0, :2] - X_WB[:3, 3][:2], params, d_min)
             uv, z = _project(scene.K, X_WC, seen)
