@@ -147,8 +147,8 @@ def test_dataset_build(demo, tmp_path):
 
 
 def test_object_cloud_keeps_a_tall_thin_target_whole_and_drops_strays():
-    """A mug tree's points lie mostly on its base: the old median-distance filter cut its post above 21 cm
-    and every branch with it."""
+    """A mug tree's points lie mostly on its base: the old median-distance filter cut the demos' trees 9-24 cm
+    up, and most of their branches with them."""
     from h2a_drake.video.extract import _robust_cloud
 
     rng = np.random.default_rng(0)

@@ -4,9 +4,9 @@
 #   h2a make-demos --task hang_mug_tree --variants S2 --n 64 --out data/demos/hang_mug_tree
 #   h2a dataset build data/demos/hang_mug_tree --out data/priors/hang_mug_tree_hang --jobs 2
 # (the two make-demos may run at once, into separate folders that are then merged.)
-# Session 8: until then every demo's tree cloud ended 21 cm up, below every branch: the extraction's outlier
+# Session 8: until then every demo's tree cloud ended 9-24 cm up, at most at a branch's root: the extraction's outlier
 # filter dropped points beyond 3x the median distance from the median point, and a tree's points lie mostly on
-# its base. The prior had never seen a branch. The extraction now keeps the object's largest connected cluster,
+# its base. The prior had hardly seen a branch. The extraction now keeps the object's largest connected cluster,
 # and each demo camera sees the target's whole bounding box.
 # Session 7: the branch rests in the middle of the handle's hole, not in the mug's wall; and no demo shares its
 # layout with an evaluated trial (make-demos --layout-offset, default 10^6).
