@@ -84,20 +84,19 @@ def branch_threading(X_WM: RigidTransform, X_WT: RigidTransform, mug_info, tree_
     return Threading(index, s, q, ring_distance, bool(inside and on_branch))
 
 
-#: The scene clouds' voxel (m): the aperture's slab is this much thicker than the handle's tube on each side.
-CLOUD_VOXEL = 0.005
-
-
 def handle_aperture(model: str) -> Aperture:
     """The free hole of a mug model's handle, in the mug's body frame (see :class:`Aperture`)."""
     from h2a_drake.assets.objects import object_info
 
+    from h2a_drake.planning.perception import PerceptionParams
+
     info = object_info(model)
+    voxel = PerceptionParams.voxel  # the scene clouds' cell: the slab is this much thicker than the tube
     c = np.asarray(info.handle_center, float)
     outward = handle_outward(info)
     return Aperture(center=tuple(float(v) for v in c), axis=tuple(float(v) for v in info.handle_axis),
                     radius=float(info.handle_radius - info.handle_tube_radius),
-                    half_thickness=float(info.handle_tube_radius + CLOUD_VOXEL),
+                    half_thickness=float(info.handle_tube_radius + voxel),
                     rim=float(2 * info.handle_tube_radius), side=tuple(float(v) for v in outward),
                     side_offset=float(info.outer_radius - np.hypot(c[0], c[1])))
 
