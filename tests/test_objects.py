@@ -120,7 +120,7 @@ def test_every_sdf_parses_with_valid_mass_and_collision(objects_root):
     assert 0.15 < object_info("bowl").mass < 0.6
 
 
-def test_hydroelastic_only_on_handle_and_branches(objects_root):
+def test_hydroelastic_only_on_the_mug_and_the_branches(objects_root):
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(_plant_config(), builder)
     mug = _parser(plant).AddModels(url=object_sdf_url("mug"))[0]
@@ -141,7 +141,8 @@ def test_hydroelastic_only_on_handle_and_branches(objects_root):
         return out
 
     m = shapes_by_compliance(mug)
-    assert m[True] == ["Capsule"] * 6
+    assert m[True] == ["Cylinder"] + ["Capsule"] * 6  # the body (held by the compliant pads), the handle
+    assert "Cylinder" not in m[False]
     t = shapes_by_compliance(tree)
     assert t[True] == ["Capsule"] * 3
     assert shapes_by_compliance(cup)[True] == []

@@ -19,6 +19,7 @@ from h2a_drake.robots import panda
 from h2a_drake.robots.panda import (
     ARM_JOINT_NAMES,
     FINGER_JOINT_NAMES,
+    PAD_MODULUS,
     add_panda,
     apply_srdf_collision_filters,
     panda_source_dir,
@@ -233,14 +234,18 @@ def test_finger_pads_have_friction():
     plant, scene_graph, handles, ctx, _ = _station(True)
     inspector = plant.get_geometry_query_input_port().Eval(ctx).inspector()
     body = plant.GetBodyByName("panda_leftfinger", handles.hand)
-    names = {}
+    names, compliant = {}, {}
     for gid in plant.GetCollisionGeometriesForBody(body):
         props = inspector.GetProximityProperties(gid)
         names[inspector.GetName(gid)] = props.GetProperty("material", "coulomb_friction")
+        # (SceneGraph's defaults give every geometry an "undefined" compliance and a 1e7 Pa modulus.)
+        compliant[inspector.GetName(gid)] = props.GetPropertyOrDefault("hydroelastic", "hydroelastic_modulus", 0.0) == PAD_MODULUS
     pads = [v for k, v in names.items() if k.endswith("_pad")]
     assert len(pads) == 4  # the pad as a 2 x 2 grid of tiles (several contact points under point contact)
     for pad in pads:
         assert pad.static_friction() == pytest.approx(1.0) and pad.dynamic_friction() == pytest.approx(1.0)
+    # The pads, and only they, are compliant hydroelastic: a patch on the mug's compliant body.
+    assert {k: v for k, v in compliant.items() if v} == {k: True for k in names if k.endswith("_pad")}
 
 
 # ---------------------------------------------------------------------------------------------------- collisions

@@ -8,7 +8,7 @@ when ``p_WB.z`` = table top.
 
 Contact (``h2a_drake`` SIM-NOTES): μ = 0.5 point contact everywhere, except the mug handle and the
 mug-tree branches, which are compliant hydroelastic (E = 5e6 Pa, resolution hint 3 mm) so that a mug
-comes to rest hanging. Container walls are a ring of 16 overlapping thin boxes with a cylinder bottom.
+comes to rest hanging, and the mug's body (6 mm), so that the hands' compliant pads hold it by a patch. Container walls are a ring of 16 overlapping thin boxes with a cylinder bottom.
 Objects that rest on a surface stand on a ring of small "feet" spheres whose lowest points are at z = 0
 (the flat collision bottom sits ``FOOT_LIFT`` above), so that point contact has several support points
 instead of one rocking face contact.
@@ -42,6 +42,9 @@ GENERATOR_VERSION = 1
 OBJECTS_DIR = GENERATED_DIR / "objects"
 STAMP_FILE = "stamp.json"
 
+#: Hydroelastic resolution hint of the mug's compliant body (m): coarser than the handle's, which a branch
+#: must thread.
+MUG_BODY_RESOLUTION_HINT = 0.006
 #: Radius of the support spheres and how far the flat collision bottom sits above z = 0.
 FOOT_RADIUS = 0.003
 FOOT_LIFT = 0.0015
@@ -413,8 +416,11 @@ def _build_mug(p: MugParams) -> _Built:
     center = (p.radius - p.handle_embed, 0.0, p.handle_height)
     handle = _half_ring(center, p.handle_radius, p.handle_tube, p.handle_segments, compliant=True)
     mesh = shapes.union([body] + [h.to_trimesh(24) for h in handle])
+    # The body is compliant too: between the hand's compliant pads it is held by a contact patch, whose
+    # friction resists the mug turning about the closing axis (point contacts on a rigid cylinder did not).
     parts = [
-        Part("cylinder", (p.radius, p.height - FOOT_LIFT), pose(p=(0.0, 0.0, 0.5 * (p.height + FOOT_LIFT))))
+        Part("cylinder", (p.radius, p.height - FOOT_LIFT), pose(p=(0.0, 0.0, 0.5 * (p.height + FOOT_LIFT))),
+             compliant=True, resolution_hint=MUG_BODY_RESOLUTION_HINT)
     ]
     parts += handle + _feet(0.8 * p.radius, 8, phase=np.pi / 8)
     extras = dict(

@@ -35,6 +35,8 @@ class Part:
     size: tuple[float, ...]
     X_BP: np.ndarray
     compliant: bool = False
+    #: Compliant parts only: the hydroelastic mesh's resolution hint (m); None: HYDRO_RESOLUTION_HINT.
+    resolution_hint: float | None = None
 
     def __post_init__(self):
         if self.shape not in _SHAPES or len(self.size) != _SHAPES[self.shape]:
@@ -183,7 +185,7 @@ def _proximity_text(part: Part) -> str:
         hydro = (
             "<drake:compliant_hydroelastic/>"
             f"<drake:hydroelastic_modulus>{HYDRO_MODULUS:.6g}</drake:hydroelastic_modulus>"
-            f"<drake:mesh_resolution_hint>{HYDRO_RESOLUTION_HINT:.6g}</drake:mesh_resolution_hint>"
+            f"<drake:mesh_resolution_hint>{part.resolution_hint or HYDRO_RESOLUTION_HINT:.6g}</drake:mesh_resolution_hint>"
         )
     return (
         f"<drake:proximity_properties>{hydro}<drake:mu_dynamic>{MU}</drake:mu_dynamic>"

@@ -14,7 +14,8 @@
 
 Collision geometry is the sphere/cylinder set of ``panda_collision.urdf`` (fast queries), plus one box
 pad per finger (the rubber fingertip box of ``panda.urdf``) with friction mu = 1.0 on every finger
-geometry, so that a cup can be held by contact.
+geometry, so that a cup can be held by contact. The pads are compliant hydroelastic (:data:`PAD_MODULUS`):
+against the mug's compliant body they hold by a patch, not by one point per tile.
 
 :func:`add_panda` loads both into a MultibodyPlant; :func:`apply_srdf_collision_filters` turns the SRDF
 pairs into SceneGraph collision filters (without them the primitive model is in self-collision at home).
@@ -51,7 +52,7 @@ _SOURCE_MARKER = "robots/panda_description/urdf/panda.urdf"
 _INSTALL_HINT = f"install the PyPI package {SOURCE_DISTRIBUTION} (pip install {SOURCE_DISTRIBUTION})"
 
 #: Bump when the generated URDFs change; the stamp hashes it together with the mesh converter version.
-PANDA_CONVERTER_VERSION = f"panda-2/mesh-{MESH_CONVERTER_VERSION}"
+PANDA_CONVERTER_VERSION = f"panda-3/mesh-{MESH_CONVERTER_VERSION}"
 #: Finger pad tiles (across the finger, along the approach).
 PAD_GRID = (2, 2)
 
@@ -76,6 +77,9 @@ FINGER_MAX_M = 0.04
 FINGER_EFFORT_N = 100.0
 #: Coulomb friction of every finger collision geometry (pads included).
 FINGER_MU = 1.0
+#: The pads' hydroelastic modulus (Pa) and resolution hint (m): compliant, like the rubber they model.
+PAD_MODULUS = 5.0e6
+PAD_RESOLUTION_HINT = 0.005
 
 _DRAKE_NS = "http://drake.mit.edu"
 # Serialising an ElementTree must keep the prefix: with ns0:, Drake would silently ignore its extensions.
@@ -183,6 +187,16 @@ def _friction(collision: ET.Element, mu: float) -> None:
     _sub(props, f"{{{_DRAKE_NS}}}mu_static", value=f"{mu:g}")
 
 
+def _compliant(collision: ET.Element) -> None:
+    """Compliant hydroelastic pad: against a compliant object part (the mug's body and handle) the contact is
+    a patch, whose friction resists the object turning about the closing axis; against the rest, point
+    contact (``hydroelastic_with_fallback``)."""
+    props = collision.find(f"{{{_DRAKE_NS}}}proximity_properties")
+    _sub(props, f"{{{_DRAKE_NS}}}compliant_hydroelastic")
+    _sub(props, f"{{{_DRAKE_NS}}}hydroelastic_modulus", value=f"{PAD_MODULUS:g}")
+    _sub(props, f"{{{_DRAKE_NS}}}mesh_resolution_hint", value=f"{PAD_RESOLUTION_HINT:g}")
+
+
 def _build_link(
     name: str,
     visual_src: ET.Element,
@@ -233,6 +247,7 @@ def _build_link(
                 geom = _sub(new, "geometry")
                 _sub(geom, "box", size=f"{0.96 * sx / PAD_GRID[0]:.6g} {sy:.6g} {0.96 * sz / PAD_GRID[1]:.6g}")
                 _friction(new, FINGER_MU if mu is None else mu)
+                _compliant(new)
     return link
 
 

@@ -40,7 +40,8 @@ the columns x, y, z of the hand in the flange are (0,1,0), (0,0,1), (1,0,0).) Th
 force-torque tool plate (4.875 mm) along +x, so that the palm's back face sits on the plate's outer face.
 The TCP frame ``tiago_tcp`` is the hand's frame E (0.135 m along the hand's z beyond its base link, midway
 between the pads), so it lies 0.1399 m beyond the flange origin.
-The pads are tiled 2 x 2, as in the grasps verified for this hand (:mod:`h2a_drake.grasping.verify`).
+The pads are tiled 2 x 2, as in the grasps verified for this hand (:mod:`h2a_drake.grasping.verify`), and
+compliant hydroelastic, like the Panda's (a patch against the mug's compliant body).
 
 **Collision geometry** is primitives only, never meshes: the source's primitive collisions (boxes,
 cylinders, spheres) are kept; each source collision *mesh* is replaced by the smallest-volume enclosing box,
@@ -1013,7 +1014,7 @@ def _load(plant, folder: Path, X_WBase: RigidTransform, *, prefix: str, with_han
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.tree import FixedOffsetFrame
 
-    from h2a_drake.grasping.hands import _split_pads, get_hand
+    from h2a_drake.grasping.hands import _make_pads_compliant, _split_pads, get_hand
 
     meta = json.loads((folder / META).read_text()) if (folder / META).is_file() else None
     parser = Parser(plant)
@@ -1042,6 +1043,7 @@ def _load(plant, folder: Path, X_WBase: RigidTransform, *, prefix: str, with_han
     if with_hand:
         root = ET.fromstring(gripper.urdf_text())
         _split_pads(root, 2, 2)  # as in the grasps verified for this hand
+        _make_pads_compliant(root, gripper.pad_modulus)  # a patch on compliant parts, as the Panda's pads
         hand = _add_urdf(parser, root, f"{prefix}tiago_hand", visuals=visuals)
         hand_base = plant.GetFrameByName(gripper.base_link_name, hand)
         plant.WeldFrames(flange, hand_base, X_FLANGE_HAND)
