@@ -1,5 +1,8 @@
 """Steering (Alg. 3) on the paper's Fig. 3 toy, resampling schemes, and the rejection baseline at equal budget."""
 
+import dataclasses as dc
+import types
+
 import numpy as np
 import pytest
 import torch
@@ -67,3 +70,43 @@ def test_beta_zero_is_the_prior():
     r = steer(toy_priors(), c.score, SteeringParams(num_particles=256, beta=0.0, seed=1))
     assert not any(h.resampled for h in r.history)
     assert c.feasible_from_score(r.scores).mean() < 0.2
+
+
+class _AttemptProblem:
+    """A composition problem over the toy priors whose Γ scores everything infeasible (S = −10) until attempt
+    ``feasible_from`` (each steering attempt scores T + 1 times), then the toy's own S."""
+
+    def __init__(self, feasible_from: int, calls_per_attempt: int):
+        self.priors, self.c = toy_priors(), ParallelConstraint()
+        self.feasible_from, self.per, self.calls = feasible_from, calls_per_attempt, 0
+
+    def scorer(self, x0s):
+        attempt = self.calls // self.per
+        self.calls += 1
+        s = np.asarray(self.c.score(x0s), float)
+        return s if attempt >= self.feasible_from else np.full(len(s), -10.0)
+
+    def segments(self, x0s):
+        return list(x0s), [None] * len(x0s)
+
+    def evaluate(self, x0s):
+        total = -np.asarray(self.c.score(x0s), float)
+        return None, types.SimpleNamespace(total=total, particle_report=lambda i: {"total": float(total[i])})
+
+
+@pytest.mark.parametrize("method", ["steering", "rejection"])
+def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
+    from h2a_drake.steering.compose import ComposeParams, compose
+
+    m, T, c = 64, toy_priors()[0].num_steps, ParallelConstraint()
+    budget, per = m * (T + 1), T + 1  # Γ evaluations and scorer calls per attempt (rejection: batches of 64)
+    params = ComposeParams(method=method, steering=SteeringParams(num_particles=m, beta=1.0, seed=3),
+                           feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2)
+    out = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), params)
+    assert out.success and out.num_evaluations == 2 * budget  # the second attempt is feasible: it stops there
+    none = compose(_AttemptProblem(feasible_from=99, calls_per_attempt=per), params)
+    assert not none.success and none.num_evaluations == 3 * budget  # every attempt spent, the best kept
+    once = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), dc.replace(params, restarts=0))
+    assert not once.success and once.num_evaluations == budget
+    if method == "steering":
+        assert {h["attempt"] for h in out.history} == {0, 1}

@@ -518,6 +518,10 @@ class CompositionResult:
     alternatives: list = dc.field(default_factory=list)
 
 
+#: Seed offset between composition attempts (see :attr:`ComposeParams.restarts`).
+RESTART_SEED_STRIDE = 7919
+
+
 @dc.dataclass
 class ComposeParams:
     method: str = "steering"  # or "rejection"
@@ -529,31 +533,46 @@ class ComposeParams:
     #: score). S is a cheap proxy of the planner's checks (2 cm distance-field cells against its 5 mm
     #: voxels), so its best particle is sometimes refused where the runner-up plans.
     plan_candidates: int = 3
+    #: When the chosen composition is infeasible, compose again from fresh noise, up to this many times, and
+    #: keep the best. Steering's particles collapse onto one mode within a few steps (HangMugTree seeds
+    #: 100-105, session 9: 63 or 64 of the 64 final particles threaded a branch in 10 of 18 trials, none in 7,
+    #: 27 in one), so an infeasible run is better restarted than trusted. Rejection gets the same rule: another full budget while it has
+    #: accepted nothing, so the two still spend the same Γ evaluations per attempt.
+    restarts: int = 2
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
     """Steering (Alg. 3) or rejection at the same Γ budget; returns the chosen composition."""
     t0 = time.perf_counter()
     feasible = lambda s: -np.asarray(s) <= params.feasible_cost  # noqa: E731
-    if params.method == "steering":
-        result = steer(problem.priors, problem.scorer, params.steering)
-        xs, best, evaluations = result.segments, result.best, result.num_evaluations
-        final_scores = result.scores
-        history = [{"step": h.step, "ess": h.ess, "resampled": h.resampled,
-                    "score_max": float(np.max(h.scores)), "score_mean": float(np.mean(h.scores[np.isfinite(h.scores)]))
-                    if np.isfinite(h.scores).any() else float("-inf")} for h in result.history]
-    elif params.method == "rejection":
-        m = params.steering.num_particles
-        budget = m * (problem.priors[0].num_steps + 1)
-        result = rejection_sample(problem.priors, problem.scorer, feasible, budget, batch=params.rejection_batch,
-                                  seed=params.steering.seed)
-        xs, best, evaluations, final_scores, history = (result.segments, result.best, result.num_evaluations,
-                                                        result.scores, [])
-    else:
+    if params.method not in ("steering", "rejection"):
         raise H2AError(f"unknown composition method {params.method!r} (steering or rejection)")
-    final_scores = np.asarray(final_scores, float)
-    order = _candidate_order(final_scores, best, result.accepted if params.method == "rejection" else None,
-                             params.plan_candidates)
+    if params.restarts < 0:
+        raise H2AError(f"compose: restarts must be >= 0, got {params.restarts}")
+    runs, evaluations = [], 0
+    for attempt in range(params.restarts + 1):
+        seed = params.steering.seed + RESTART_SEED_STRIDE * attempt
+        if params.method == "steering":
+            result = steer(problem.priors, problem.scorer, dc.replace(params.steering, seed=seed))
+            accepted = None
+            history = [{"step": h.step, "ess": h.ess, "resampled": h.resampled, "attempt": attempt,
+                        "score_max": float(np.max(h.scores)),
+                        "score_mean": float(np.mean(h.scores[np.isfinite(h.scores)]))
+                        if np.isfinite(h.scores).any() else float("-inf")} for h in result.history]
+        else:
+            m = params.steering.num_particles
+            budget = m * (problem.priors[0].num_steps + 1)
+            result = rejection_sample(problem.priors, problem.scorer, feasible, budget,
+                                      batch=params.rejection_batch, seed=seed)
+            accepted, history = result.accepted, []
+        evaluations += result.num_evaluations
+        runs.append((result.segments, np.asarray(result.scores, float), result.best, accepted, history))
+        if bool(feasible(result.scores[result.best])):
+            break
+    # The attempt whose chosen composition scores best (the first feasible one, as the loop stops there).
+    xs, final_scores, best, accepted, history = max(runs, key=lambda r: r[1][r[2]])
+    history = [h for r in runs for h in r[4]]
+    order = _candidate_order(final_scores, best, accepted, params.plan_candidates)
 
     def one(index: int) -> CompositionResult:
         chosen = [x[index:index + 1] for x in xs]
