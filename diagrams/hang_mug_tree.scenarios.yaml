@@ -22,6 +22,10 @@ _common: &common
     settle_time_s: 2.0
     trim_threshold_m: 0.18
     trim_end_still_s: 0.3  # the held final pose ends the skill, not the hand withdrawing after release
+  # SAP's near-rigid regularisation at 0.1 (Drake's default 1.0): under 1.0 a held mug or bowl crept round in
+  # the pinch, against gravity (see h2a_drake.config.Scenario.plant_config).
+  plant_config:
+    sap_near_rigid_threshold: 0.1
 
 S1:
   <<: *common

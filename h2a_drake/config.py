@@ -179,16 +179,18 @@ class Scenario:
     objects: list[ObjectPlacement] = dc.field(default_factory=list)
     robot: RobotConfig = dc.field(default_factory=RobotConfig)
     task_params: TaskParams = dc.field(default_factory=TaskParams)
-    # SAP's near-rigid regularisation is off (threshold 0): with it on (1.0, Drake's default) the friction
-    # between the pads and a held mug crept, and the mug turned 33° in the hand about the closing axis over
-    # a 4 s carry, against gravity (HangMugTree S2 seed 105, session 9; 18° at 1 ms: a time-step artefact);
-    # off, it turned 4° and with gravity.
+    # Drake's default SAP near-rigid threshold (1.0) regularises stiff contacts with light bodies. Under it
+    # the pads' friction on a held mug crept: the mug turned 33° about the closing axis over a 4 s carry,
+    # against gravity (HangMugTree S2 seed 105, session 9; 18° at 1 ms, so a time-step artefact); at 0.1 it
+    # turned 3°, with gravity. The hang and PrepareTable scenarios set 0.1 in their files. PourInBowl keeps
+    # 1.0, under which the grasps of the shipped grasp prior were verified: at 0.1 its S2 and OOD trials
+    # poured in 6 of 12 (seeds 100-105), and OOD seed 105's grasp pushed the cup away instead of lifting it.
     plant_config: MultibodyPlantConfig = dc.field(
         default_factory=lambda: MultibodyPlantConfig(
             time_step=0.002,
             discrete_contact_approximation="sap",
             contact_model="hydroelastic_with_fallback",
-            sap_near_rigid_threshold=0.0,
+            sap_near_rigid_threshold=1.0,
         )
     )
     cameras: list[CameraSpec] = dc.field(default_factory=list)

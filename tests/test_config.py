@@ -5,6 +5,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from h2a_drake.config import Scenario, dump_scenario, load_scenario, scenario_names
 from h2a_drake.errors import H2AError
+from h2a_drake.paths import DIAGRAMS_DIR
 from tests.conftest import SCENARIO_FILES, all_scenarios
 
 
@@ -57,3 +58,15 @@ def test_missing_file_and_bad_yaml(tmp_path):
     wrong_field.write_text("S1:\n  task: pour_in_bowl\n  objectz: []\n")
     with pytest.raises(H2AError, match="cannot read scenario 'S1'"):
         load_scenario(wrong_field, "S1")
+
+
+@pytest.mark.parametrize("file,threshold", [("hang_mug_tree", 0.1), ("tiago_hang_mug_tree", 0.1),
+                                            ("prepare_table", 0.1), ("pour_in_bowl", 1.0),
+                                            ("tiago_pour_in_bowl", 1.0)])
+def test_scenario_files_set_sap_near_rigid_threshold_and_keep_the_rest_of_the_plant_config(file, threshold):
+    # A partial plant_config in a file keeps the defaults it does not name (SAP, 2 ms, hydroelastic).
+    for name in ("S1", "S2", "OOD"):
+        c = load_scenario(DIAGRAMS_DIR / f"{file}.scenarios.yaml", name).plant_config
+        assert c.sap_near_rigid_threshold == threshold
+        assert (c.time_step, c.discrete_contact_approximation, c.contact_model) == (
+            0.002, "sap", "hydroelastic_with_fallback")

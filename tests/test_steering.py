@@ -110,3 +110,6 @@ def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
     assert not once.success and once.num_evaluations == budget
     if method == "steering":
         assert {h["attempt"] for h in out.history} == {0, 1}
+    # No time for another attempt: the first is kept.
+    hurried = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), dc.replace(params, restart_wall_s=0.0))
+    assert not hurried.success and hurried.num_evaluations == budget

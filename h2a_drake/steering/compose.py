@@ -536,9 +536,12 @@ class ComposeParams:
     #: When the chosen composition is infeasible, compose again from fresh noise, up to this many times, and
     #: keep the best. Steering's particles collapse onto one mode within a few steps (HangMugTree seeds
     #: 100-105, session 9: 63 or 64 of the 64 final particles threaded a branch in 10 of 18 trials, none in 7,
-    #: 27 in one), so an infeasible run is better restarted than trusted. Rejection gets the same rule: another full budget while it has
-    #: accepted nothing, so the two still spend the same Γ evaluations per attempt.
+    #: 27 in one), so an infeasible run is better restarted than trusted. Rejection gets the same rule:
+    #: another full budget while it has accepted nothing, so the two spend the same Γ evaluations per attempt.
     restarts: int = 2
+    #: Another attempt starts only when it would end within this many seconds of composing's start (judged
+    #: by the mean attempt so far): PrepareTable's two-segment attempts take ~20 s on a core, the hang's ~7 s.
+    restart_wall_s: float = 25.0
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
@@ -551,6 +554,9 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
         raise H2AError(f"compose: restarts must be >= 0, got {params.restarts}")
     runs, evaluations = [], 0
     for attempt in range(params.restarts + 1):
+        elapsed = time.perf_counter() - t0
+        if attempt and elapsed + elapsed / attempt > params.restart_wall_s:
+            break
         seed = params.steering.seed + RESTART_SEED_STRIDE * attempt
         if params.method == "steering":
             result = steer(problem.priors, problem.scorer, dc.replace(params.steering, seed=seed))
