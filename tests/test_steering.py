@@ -101,7 +101,8 @@ def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
     m, T, c = 64, toy_priors()[0].num_steps, ParallelConstraint()
     budget, per = m * (T + 1), T + 1  # Γ evaluations and scorer calls per attempt (rejection: batches of 64)
     params = ComposeParams(method=method, steering=SteeringParams(num_particles=m, beta=1.0, seed=3),
-                           feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2)
+                           feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2,
+                           max_segment_evaluations=3 * budget * 2)
     out = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), params)
     assert out.success and out.num_evaluations == 2 * budget  # the second attempt is feasible: it stops there
     none = compose(_AttemptProblem(feasible_from=99, calls_per_attempt=per), params)
@@ -110,6 +111,7 @@ def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
     assert not once.success and once.num_evaluations == budget
     if method == "steering":
         assert {h["attempt"] for h in out.history} == {0, 1}
-    # No time for another attempt: the first is kept.
-    hurried = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), dc.replace(params, restart_wall_s=0.0))
+    # No budget for another attempt (two toy priors: an attempt is 2 x budget segment samples): the first is kept.
+    capped = dc.replace(params, max_segment_evaluations=2 * budget * 2 - 1)
+    hurried = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), capped)
     assert not hurried.success and hurried.num_evaluations == budget

@@ -539,9 +539,11 @@ class ComposeParams:
     #: 27 in one), so an infeasible run is better restarted than trusted. Rejection gets the same rule:
     #: another full budget while it has accepted nothing, so the two spend the same Γ evaluations per attempt.
     restarts: int = 2
-    #: Another attempt starts only when it would end within this many seconds of composing's start (judged
-    #: by the mean attempt so far): PrepareTable's two-segment attempts take ~20 s on a core, the hang's ~7 s.
-    restart_wall_s: float = 25.0
+    #: ... and while all attempts together score at most this many segment samples (Γ evaluations × interaction
+    #: phases; an attempt is M·(T+1)·K): three attempts of a two-phase task (the hang, the pour: ~7 s each on a
+    #: core), one of PrepareTable's four phases (~20 s). Counted, not timed, so a plan stays reproducible under
+    #: its seed on any machine.
+    max_segment_evaluations: int = 3 * 64 * 21 * 2
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
@@ -553,9 +555,9 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
     if params.restarts < 0:
         raise H2AError(f"compose: restarts must be >= 0, got {params.restarts}")
     runs, evaluations = [], 0
+    per_attempt = params.steering.num_particles * (problem.priors[0].num_steps + 1) * len(problem.priors)
     for attempt in range(params.restarts + 1):
-        elapsed = time.perf_counter() - t0
-        if attempt and elapsed + elapsed / attempt > params.restart_wall_s:
+        if attempt and (attempt + 1) * per_attempt > params.max_segment_evaluations:
             break
         seed = params.steering.seed + RESTART_SEED_STRIDE * attempt
         if params.method == "steering":
