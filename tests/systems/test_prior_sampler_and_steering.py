@@ -86,7 +86,9 @@ def test_steering_composes_and_requests_phases(method):
     dut = Steering(params, releases={"pour": False})
     ctx = _run_steering(dut, sampler, sctx, table, clouds)
     summary = dut.GetOutputPort("composition").Eval(ctx)
-    assert summary["method"] == method and summary["num_assemblies"] == 4 * 21
+    # One attempt of 4 particles x (20 steps + x_0); an infeasible composition is composed twice more
+    # (ComposeParams.restarts: this tiny 4-particle problem never reaches the feasibility threshold).
+    assert summary["method"] == method and summary["num_assemblies"] == 4 * 21 * (1 if summary["feasible"] else 3)
     assert set(summary["score_terms"]) >= {"ik", "collision", "joint_limit", "connection", "total"}
     names = [r.name for r in dut.GetOutputPort("plan_request").Eval(ctx)]
     assert names == ["reach_container", "grasp_container", "lift_container", "carry_container", "pour"]
@@ -140,7 +142,8 @@ def test_steering_draws_its_particles_in_meshcat():
     table, clouds, poses = _scene()
     sampler, sctx = _bound(clouds, poses)
     meshcat = Meshcat()
-    params = SteeringSystemParams(compose=ComposeParams(steering=SteeringParams(num_particles=4, seed=1)))
+    params = SteeringSystemParams(compose=ComposeParams(steering=SteeringParams(num_particles=4, seed=1),
+                                                        restarts=0))
     dut = Steering(params, releases={"pour": False}, meshcat=meshcat)
     ctx = _run_steering(dut, sampler, sctx, table, clouds)
     # one drawn step per scoring: T = 20 reverse steps plus the final x_0
