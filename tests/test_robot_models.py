@@ -239,7 +239,8 @@ def test_finger_pads_have_friction():
         props = inspector.GetProximityProperties(gid)
         names[inspector.GetName(gid)] = props.GetProperty("material", "coulomb_friction")
         # (SceneGraph's defaults give every geometry an "undefined" compliance and a 1e7 Pa modulus.)
-        compliant[inspector.GetName(gid)] = props.GetPropertyOrDefault("hydroelastic", "hydroelastic_modulus", 0.0) == PAD_MODULUS
+        modulus = props.GetPropertyOrDefault("hydroelastic", "hydroelastic_modulus", 0.0)
+        compliant[inspector.GetName(gid)] = modulus == PAD_MODULUS
     pads = [v for k, v in names.items() if k.endswith("_pad")]
     assert len(pads) == 4  # the pad as a 2 x 2 grid of tiles (several contact points under point contact)
     for pad in pads:

@@ -8,7 +8,8 @@ when ``p_WB.z`` = table top.
 
 Contact (``h2a_drake`` SIM-NOTES): μ = 0.5 point contact everywhere, except the mug handle and the
 mug-tree branches, which are compliant hydroelastic (E = 5e6 Pa, resolution hint 3 mm) so that a mug
-comes to rest hanging, and the mug's body (6 mm), so that the hands' compliant pads hold it by a patch. Container walls are a ring of 16 overlapping thin boxes with a cylinder bottom.
+comes to rest hanging, and the mug's body (6 mm), so that the hands' compliant pads hold it by a patch.
+Container walls are a ring of 16 overlapping thin boxes with a cylinder bottom.
 Objects that rest on a surface stand on a ring of small "feet" spheres whose lowest points are at z = 0
 (the flat collision bottom sits ``FOOT_LIFT`` above), so that point contact has several support points
 instead of one rocking face contact.

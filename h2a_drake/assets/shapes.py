@@ -182,10 +182,11 @@ def _geometry_text(part: Part) -> str:
 def _proximity_text(part: Part) -> str:
     hydro = ""
     if part.compliant:
+        hint = part.resolution_hint or HYDRO_RESOLUTION_HINT
         hydro = (
             "<drake:compliant_hydroelastic/>"
             f"<drake:hydroelastic_modulus>{HYDRO_MODULUS:.6g}</drake:hydroelastic_modulus>"
-            f"<drake:mesh_resolution_hint>{part.resolution_hint or HYDRO_RESOLUTION_HINT:.6g}</drake:mesh_resolution_hint>"
+            f"<drake:mesh_resolution_hint>{hint:.6g}</drake:mesh_resolution_hint>"
         )
     return (
         f"<drake:proximity_properties>{hydro}<drake:mu_dynamic>{MU}</drake:mu_dynamic>"
