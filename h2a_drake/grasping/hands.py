@@ -308,6 +308,8 @@ def _make_pads_compliant(root: ET.Element, modulus: float) -> None:
         props = col.find(f"{ns}proximity_properties")
         if props is None:
             props = ET.SubElement(col, f"{ns}proximity_properties")
+        if props.find(f"{ns}compliant_hydroelastic") is not None:
+            continue  # already compliant (the prepared Panda hand's pads)
         ET.SubElement(props, f"{ns}compliant_hydroelastic")
         ET.SubElement(props, f"{ns}hydroelastic_modulus", {"value": f"{modulus:g}"})
         ET.SubElement(props, f"{ns}mesh_resolution_hint", {"value": "0.005"})

@@ -77,9 +77,8 @@ FINGER_MAX_M = 0.04
 FINGER_EFFORT_N = 100.0
 #: Coulomb friction of every finger collision geometry (pads included).
 FINGER_MU = 1.0
-#: The pads' hydroelastic modulus (Pa) and resolution hint (m): compliant, like the rubber they model.
+#: The pads' hydroelastic modulus (Pa): compliant, like the rubber they model.
 PAD_MODULUS = 5.0e6
-PAD_RESOLUTION_HINT = 0.005
 
 _DRAKE_NS = "http://drake.mit.edu"
 # Serialising an ElementTree must keep the prefix: with ns0:, Drake would silently ignore its extensions.
@@ -187,16 +186,6 @@ def _friction(collision: ET.Element, mu: float) -> None:
     _sub(props, f"{{{_DRAKE_NS}}}mu_static", value=f"{mu:g}")
 
 
-def _compliant(collision: ET.Element) -> None:
-    """Compliant hydroelastic pad: against a compliant object part (the mug's body and handle) the contact is
-    a patch, whose friction resists the object turning about the closing axis; against the rest, point
-    contact (``hydroelastic_with_fallback``)."""
-    props = collision.find(f"{{{_DRAKE_NS}}}proximity_properties")
-    _sub(props, f"{{{_DRAKE_NS}}}compliant_hydroelastic")
-    _sub(props, f"{{{_DRAKE_NS}}}hydroelastic_modulus", value=f"{PAD_MODULUS:g}")
-    _sub(props, f"{{{_DRAKE_NS}}}mesh_resolution_hint", value=f"{PAD_RESOLUTION_HINT:g}")
-
-
 def _build_link(
     name: str,
     visual_src: ET.Element,
@@ -247,7 +236,6 @@ def _build_link(
                 geom = _sub(new, "geometry")
                 _sub(geom, "box", size=f"{0.96 * sx / PAD_GRID[0]:.6g} {sy:.6g} {0.96 * sz / PAD_GRID[1]:.6g}")
                 _friction(new, FINGER_MU if mu is None else mu)
-                _compliant(new)
     return link
 
 
@@ -327,6 +315,11 @@ def _generate_urdfs(src: Path, out: Path, url_prefix: str) -> dict:
     for name in FINGER_JOINT_NAMES:
         hand.append(_build_joint(joints_full[name], effort=FINGER_EFFORT_N))
         _transmission(hand, name)
+    # Compliant pads: against a compliant object part (the mug's body and handle) a patch, whose friction resists
+    # the object turning about the closing axis; against the rest, point contact (hydroelastic_with_fallback).
+    from h2a_drake.grasping.hands import _make_pads_compliant
+
+    _make_pads_compliant(hand, PAD_MODULUS)
     _write_urdf(hand, out / HAND_URDF)
 
     X_8H = _origin_transform(joints_full["panda_hand_joint"])

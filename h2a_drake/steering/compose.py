@@ -555,7 +555,8 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
     if params.restarts < 0:
         raise H2AError(f"compose: restarts must be >= 0, got {params.restarts}")
     runs, evaluations = [], 0
-    per_attempt = params.steering.num_particles * (problem.priors[0].num_steps + 1) * len(problem.priors)
+    budget = params.steering.num_particles * (problem.priors[0].num_steps + 1)  # Γ evaluations per attempt
+    per_attempt = budget * len(problem.priors)
     for attempt in range(params.restarts + 1):
         if attempt and (attempt + 1) * per_attempt > params.max_segment_evaluations:
             break
@@ -568,8 +569,6 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
                         "score_mean": float(np.mean(h.scores[np.isfinite(h.scores)]))
                         if np.isfinite(h.scores).any() else float("-inf")} for h in result.history]
         else:
-            m = params.steering.num_particles
-            budget = m * (problem.priors[0].num_steps + 1)
             result = rejection_sample(problem.priors, problem.scorer, feasible, budget,
                                       batch=params.rejection_batch, seed=seed)
             accepted, history = result.accepted, []
@@ -578,8 +577,8 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
         if bool(feasible(result.scores[result.best])):
             break
     # The attempt whose chosen composition scores best (the first feasible one, as the loop stops there).
-    xs, final_scores, best, accepted, history = max(runs, key=lambda r: r[1][r[2]])
-    history = [h for r in runs for h in r[4]]
+    xs, final_scores, best, accepted, _ = max(runs, key=lambda r: r[1][r[2]])
+    history = [h for r in runs for h in r[4]]  # every attempt's steps
     order = _candidate_order(final_scores, best, accepted, params.plan_candidates)
 
     def one(index: int) -> CompositionResult:

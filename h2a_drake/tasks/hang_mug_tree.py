@@ -87,7 +87,6 @@ def branch_threading(X_WM: RigidTransform, X_WT: RigidTransform, mug_info, tree_
 def handle_aperture(model: str) -> Aperture:
     """The free hole of a mug model's handle, in the mug's body frame (see :class:`Aperture`)."""
     from h2a_drake.assets.objects import object_info
-
     from h2a_drake.planning.perception import PerceptionParams
 
     info = object_info(model)

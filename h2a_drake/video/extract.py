@@ -212,8 +212,9 @@ def _robust_cloud(p: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
     Until session 8 this dropped every point beyond 3x the median distance from the median point. That
     suits a compact object, but a mug tree's points lie mostly on its base disc, so the demos' tree clouds
     ended 9-24 cm up (median 22 cm), where the lowest branch leaves the post: half of them held no branch
-    point, the rest 0.1-3 %, and the hang prior learnt with almost no branch in its conditioning. Connectivity keeps thin, far parts that belong to the object (a neighbour-density
-    filter, tried too, removed half of a foreshortened branch's points)."""
+    point, the rest 0.1-3 %, and the hang prior learnt with almost no branch in its conditioning.
+    Connectivity keeps thin, far parts that belong to the object (a neighbour-density filter, tried too,
+    removed half of a foreshortened branch's points)."""
     import open3d as o3d
 
     p = p[np.all(np.isfinite(p), axis=1)]
