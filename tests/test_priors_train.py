@@ -117,7 +117,7 @@ def test_cli_train_eval_and_bad_data(tmp_path, capsys):
     assert main(["eval-prior", str(tmp_path / "run"), "--data", str(data), "--samples", "4", "--json",
                  str(tmp_path / "e.json"), "--png", str(tmp_path / "e.png")]) == 0
     out = capsys.readouterr().out
-    assert "min-of-4 final pose error" in out
+    assert "min-of-4 final pose error" in out and "4 random training demos as the samples" in out
     rep = json.loads((tmp_path / "e.json").read_text())
     assert rep["summary"]["num_demos"] == 2 and len(rep["per_demo"]) == 2
     assert rep["summary"]["median_final_trans_m"] >= 0 and (tmp_path / "e.png").stat().st_size > 1000
@@ -172,3 +172,27 @@ def test_balanced_groups_draw_a_rare_object_as_often_as_a_common_one(tmp_path):
     assert load_dataset(grouped, num_points=32).group.tolist() == ["b" if i % 3 == 0 else "a" for i in range(len(samples))]
     train(cfg_for(grouped, tmp_path / "run2", kind="agent_object", train_over={"balance_groups": True}), progress=False)
     assert (tmp_path / "run2" / "prior.json").is_file()
+
+
+def test_eval_prior_reports_the_data_against_itself(oo):
+    """The reference: K training demos in place of the samples. Identical demos miss by nothing; training
+    demos whose final pose lies 5 cm from every held-out one miss by 5 cm, and none is within tolerance."""
+    import dataclasses
+
+    from h2a_drake.priors.dataset import load_dataset
+    from h2a_drake.priors.evaluate import data_reference
+
+    ds = load_dataset(oo, num_points=32)
+    tr, ho = ds.subset("train"), ds.subset("heldout")
+    X = np.repeat(ds.X[ho[:1]], len(ds.X), axis=0)
+    same = data_reference(dataclasses.replace(ds, X=X), ho, num_samples=4, draws=3)
+    assert same["reference_median_final_trans_m"] == pytest.approx(0.0, abs=1e-12)
+    assert same["reference_within_tol_frac"] == 1.0 and same["reference_num_train"] == len(tr)
+    X = X.copy()
+    X[tr, :, 0, 3] += 0.05
+    far = data_reference(dataclasses.replace(ds, X=X), ho, num_samples=4, draws=3)
+    assert far["reference_median_final_trans_m"] == pytest.approx(0.05)
+    assert far["nearest_train_median_final_trans_m"] == pytest.approx(0.05)
+    assert far["reference_within_tol_frac"] == 0.0 and far["nearest_train_within_tol_frac"] == 0.0
+    # fewer training demos than K samples: no reference
+    assert data_reference(ds, ho, num_samples=len(tr) + 1) == {}

@@ -104,6 +104,13 @@ def _run_eval_prior(args: argparse.Namespace) -> int:
     print(f"  within 1 cm and 5 deg        {s['within_tol_frac'] * 100:.0f}% of demos")
     if "median_final_width_err_m" in s:
         print(f"  final width error            median {s['median_final_width_err_m'] * 1000:.1f} mm")
+    if "reference_median_final_trans_m" in s:
+        k = s["num_samples"]
+        print(f"  the data against itself: {k} random training demos as the samples  median "
+              f"{s['reference_median_final_trans_m'] * 100:.2f} cm, {s['reference_median_final_rot_deg']:.2f} deg "
+              f"({s['reference_within_tol_frac'] * 100:.0f}% within); the nearest of all "
+              f"{s['reference_num_train']}  {s['nearest_train_median_final_trans_m'] * 100:.2f} cm, "
+              f"{s['nearest_train_median_final_rot_deg']:.2f} deg ({s['nearest_train_within_tol_frac'] * 100:.0f}% within)")
     if args.json:
         write_json_atomic(args.json, {"checkpoint": str(args.checkpoint), "data": str(args.data),
                                       "summary": s, "per_demo": res.per_demo})

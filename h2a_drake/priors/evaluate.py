@@ -11,6 +11,13 @@ the prior draws K = 16 samples given the demonstration's clouds, and per demonst
 
 Summaries are medians and means over demonstrations, plus the fraction with final error <= 1 cm and
 <= 5 degrees. A PNG shows sampled and demonstrated translation traces for a few demonstrations.
+
+The same figures for the *data itself* put them in scale (:func:`data_reference`): K training
+demonstrations drawn at random stand in for the K samples (a prior that had learned the training data's
+distribution exactly, whatever the clouds), and the nearest of all training demonstrations. A demonstrator
+who varies where and how far it pours leaves a min-of-K error that no prior conditioned on the two clouds
+alone can go below: PourInBowl's synthetic demos spread their final tilt over 92-123 deg and the pour point
+over 10-16 cm from the bowl's axis, so 16 training pours miss a held-out one by 3.9 cm / 19 deg (median).
 """
 
 from __future__ import annotations
@@ -62,6 +69,7 @@ def evaluate_prior(prior: TrajectoryPrior, ds: PriorDataset, *, num_samples: int
         raise H2AError(f"{ds.root}: no '{split}' demonstrations to evaluate on")
     if max_demos is not None:
         idx = idx[:max_demos]
+    reference = data_reference(ds, idx, num_samples, seed=seed)
     per, samples = [], []
     for j, i in enumerate(idx):
         g = torch.Generator().manual_seed(seed * 100_003 + j)
@@ -77,7 +85,37 @@ def evaluate_prior(prior: TrajectoryPrior, ds: PriorDataset, *, num_samples: int
     for k in keys:
         v = np.array([p[k] for p in per])
         summary[f"median_{k}"], summary[f"mean_{k}"] = float(np.median(v)), float(v.mean())
+    summary.update(reference)
     return EvalResult(per, summary, samples, ds.X[idx], None if ds.width is None else ds.width[idx])
+
+
+def data_reference(ds: PriorDataset, idx: np.ndarray, num_samples: int = 16, draws: int = 32,
+                   seed: int = 0) -> dict:
+    """The min-of-K final-pose figures of the data against itself, for the demonstrations ``idx``: K random
+    demonstrations of the *training* split in place of the prior's samples (median over ``draws`` draws per
+    demonstration, then over demonstrations: ``reference_*``), and the single nearest training demonstration
+    (``nearest_train_*``), scored by :func:`score_samples`' rule. Empty (``{}``) when the training split has
+    fewer than K demonstrations."""
+    pool = np.setdiff1d(ds.subset("train"), idx)
+    if len(pool) < num_samples:
+        return {}
+    rng = np.random.default_rng(seed)
+    ref, near = [], []
+    for i in idx:
+        picks = np.stack([rng.choice(pool, num_samples, replace=False) for _ in range(draws)])
+        r = [score_samples(PriorSamples(ds.X[p]), ds.X[i]) for p in picks]
+        ref.append([np.median([x["final_trans_m"] for x in r]), np.median([x["final_rot_deg"] for x in r]),
+                    np.mean([x["within_tol"] for x in r])])
+        n = score_samples(PriorSamples(ds.X[pool]), ds.X[i])
+        near.append([n["final_trans_m"], n["final_rot_deg"], n["within_tol"]])
+    ref, near = np.array(ref, float), np.array(near, float)
+    return {"reference_num_train": int(len(pool)),
+            "reference_median_final_trans_m": float(np.median(ref[:, 0])),
+            "reference_median_final_rot_deg": float(np.median(ref[:, 1])),
+            "reference_within_tol_frac": float(ref[:, 2].mean()),
+            "nearest_train_median_final_trans_m": float(np.median(near[:, 0])),
+            "nearest_train_median_final_rot_deg": float(np.median(near[:, 1])),
+            "nearest_train_within_tol_frac": float(near[:, 2].mean())}
 
 
 def plot_eval(path: str | Path, res: EvalResult, title: str = "", n_demos: int = 4) -> None:
