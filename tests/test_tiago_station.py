@@ -166,3 +166,28 @@ def test_app_systems_take_the_chain_size_and_the_wide_prior(tiago_s1):
         Executor(ExecutorParams(num_joints=11))
     kto = KinematicTrajectoryOptimizer(KinematicTrajectoryOptimizerParams(robot="tiago"))
     assert kto.GetInputPort(ports.ARM_STATE_ESTIMATED).size() == 22
+
+
+def test_a_mug_in_the_tiago_gripper_counts_as_held_by_the_robot():
+    """The hang's success check asks whether the mug still touches the robot: on TIAGo that is any of its four
+    instances (it counted only the Panda's, so a mug hanging on a branch with TIAGo's gripper on it passed)."""
+    from pydrake.math import RigidTransform
+
+    from h2a_drake.robots.kinds import robot_model_instances
+    from h2a_drake.station import MakeStation
+    from h2a_drake.tasks import get_task
+
+    scenario = load_scenario(DIAGRAMS_DIR / "tiago_hang_mug_tree.scenarios.yaml", "S1")
+    station = MakeStation(scenario, seed=0)
+    plant = station.GetSubsystemByName("plant")
+    names = {plant.GetModelInstanceName(m) for m in robot_model_instances(plant)}
+    assert names == {"tiago_base", "tiago_torso", "tiago_arm", "tiago_hand"}
+    ctx = station.CreateDefaultContext()
+    pc = plant.GetMyContextFromRoot(ctx)
+    task = get_task("hang_mug_tree")
+    mug = plant.GetBodyByName("body", plant.GetModelInstanceByName("mug"))
+    hand = plant.GetBodyByName("wide_base", plant.GetModelInstanceByName("tiago_hand"))
+    plant.SetFreeBodyPose(pc, mug, RigidTransform(hand.EvalPoseInWorld(pc).translation()))
+    outcome = task.check_success(plant, pc, scenario)
+    assert outcome.details["distances"]["robot"] < 0.002
+    assert not outcome.success and outcome.reason.startswith("still_held"), outcome

@@ -47,6 +47,18 @@ def hand_of(kind: str) -> str:
     return {"panda": "panda", "tiago": "wide"}[check_kind(kind)]
 
 
+#: The model instances a robot of each kind adds to the station's plant (no prefix).
+ROBOT_INSTANCE_NAMES = {"panda": ("panda", "panda_hand"),
+                        "tiago": ("tiago_base", "tiago_torso", "tiago_arm", "tiago_hand")}
+
+
+def robot_model_instances(plant) -> set:
+    """The model instances of every robot (of any kind) in ``plant``: what a task's success check counts as
+    the robot when it asks whether an object was let go."""
+    return {plant.GetModelInstanceByName(n) for names in ROBOT_INSTANCE_NAMES.values() for n in names
+            if plant.HasModelInstanceNamed(n)}
+
+
 def motion_limits(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(max velocity, max acceleration, max jerk) of the chain, each (dof,)."""
     if check_kind(kind) == "panda":

@@ -25,6 +25,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 
 from h2a_drake.config import Scenario
+from h2a_drake.robots.kinds import robot_model_instances
 from h2a_drake.tasks.base import TABLE_TOP_Z, Aperture, Outcome, Phase, PhaseType, Task
 
 #: Geometries closer than this (m) count as touching (hydroelastic contact penetrates ~1 mm).
@@ -137,8 +138,7 @@ class HangMugTree(Task):
         tree_body = self._body(plant, self.target)
         cap = 5 * TOUCH_DISTANCE
         out = {k: cap for k in ("robot", "table", "floor", "tree", "handle_tree", "other")}
-        robot_instances = {plant.GetModelInstanceByName(n) for n in ("panda", "panda_hand")
-                           if plant.HasModelInstanceNamed(n)}
+        robot_instances = robot_model_instances(plant)
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(cap):
             a, b = pair.id_A, pair.id_B
             if a in mug_ids and b in mug_ids:
