@@ -241,19 +241,33 @@ class RunResult:
 
 #: How often (simulated s) a scene still moving is judged again, see :attr:`AppConfig.rest_timeout_s`.
 REST_POLL_S = 0.5
+#: How often (simulated s) the execution's HoldMonitor samples which objects touch the robot.
+MONITOR_PERIOD_S = 0.1
 
 
-def advance_until_judged(simulator, judge, t_end: float, rest_timeout_s: float, poll_s: float = REST_POLL_S):
+def advance_until_judged(simulator, judge, t_end: float, rest_timeout_s: float, poll_s: float = REST_POLL_S,
+                         monitor=None, monitor_period_s: float = MONITOR_PERIOD_S):
     """Advances ``simulator`` to ``t_end`` and returns ``judge()`` (an :class:`~h2a_drake.tasks.base.Outcome`).
     While the verdict is ``still_moving`` it advances ``poll_s`` more and judges again, up to ``rest_timeout_s``
     past ``t_end``: a mug released onto a branch swings for a few seconds before it hangs still, and is judged
-    once it has come to rest (or is still moving at the timeout). Every other verdict is final at once."""
-    simulator.AdvanceTo(t_end)
+    once it has come to rest (or is still moving at the timeout). Every other verdict is final at once.
+    ``monitor`` (a callable of the simulated time) is called every ``monitor_period_s`` on the way."""
+    def advance(t_to: float):
+        if monitor is None:
+            simulator.AdvanceTo(t_to)
+            return
+        t = simulator.get_context().get_time()
+        while t < t_to - 1e-9:
+            t = min(t + monitor_period_s, t_to)
+            simulator.AdvanceTo(t)
+            monitor(t)
+
+    advance(t_end)
     outcome = judge()
     t, t_last = t_end, t_end + max(rest_timeout_s, 0.0)
     while not outcome.success and outcome.reason.startswith("still_moving") and t < t_last - 1e-9:
         t = min(t + poll_s, t_last)
-        simulator.AdvanceTo(t)
+        advance(t)
         outcome = judge()
     return outcome
 
@@ -314,17 +328,33 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
             animate_particles(meshcat, steering.particle_paths)
         plant = station.GetSubsystemByName("plant")
         task = get_task(scenario.task)
+        from h2a_drake.execution.monitor import HoldMonitor
+        from h2a_drake.tasks.base import PhaseType
+
+        # The objects the plan grasps: where the robot last touched each tells where a lost one was lost.
+        held = HoldMonitor(plant, [ph.objects[0].split(".")[0] for ph in task.skeleton
+                                   if ph.type == PhaseType.AGENT_OBJECT and ph.objects])
+        executor = systems["executor"]
+        plant_context, executor_context = plant.GetMyContextFromRoot(root), executor.GetMyContextFromRoot(root)
         outcome = advance_until_judged(
-            simulator, lambda: task.check_success(plant, plant.GetMyContextFromRoot(root), scenario),
-            duration + config.settle_time_s, config.rest_timeout_s)
+            simulator, lambda: task.check_success(plant, plant_context, scenario),
+            duration + config.settle_time_s, config.rest_timeout_s,
+            monitor=lambda t: held.sample(plant_context, t,
+                                          executor.GetOutputPort("status").Eval(executor_context).phase))
         if meshcat is not None:
             meshcat.StopRecording()
             meshcat.PublishRecording()
         if log is not None:
             log.json("/trial/outcome", root.get_time(), outcome.to_json())
-        failure = None if outcome.success else {"stage": "execution", "reason": outcome.reason}
+        failure = None
+        if not outcome.success:
+            failure = {"stage": "execution", "reason": outcome.reason}
+            lost = held.describe()
+            if lost:
+                failure["last_touched"] = lost
+        details = {**outcome.details, "held": held.summary()}
         return RunResult(scenario.task, scenario.variant, seed, config.method, outcome.success, failure,
-                         planning_time, n_assemblies, float(root.get_time()), steering_out, outcome.details)
+                         planning_time, n_assemblies, float(root.get_time()), steering_out, details)
     except BaseException:
         if log is not None:
             log.abort()
