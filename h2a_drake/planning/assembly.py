@@ -126,7 +126,7 @@ def settling_tail(T_tool: np.ndarray, points: np.ndarray | None, distance: float
         P = np.asarray(points, float).reshape(-1, 3)
         lo, hi = P.min(axis=0), P.max(axis=0)
         corners = np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
-    c = np.einsum("mhij,nj->mhni", T[..., :3, :3], corners) + T[..., None, :3, 3]  # (M,H,8,3)
+    c = corners @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]  # (M,H,8,3)
     near = np.linalg.norm(c - c[:, -1:], axis=-1).max(axis=-1) <= distance  # (M,H)
     tail = np.flip(np.cumprod(np.flip(near, axis=1), axis=1), axis=1).astype(bool)  # near from h to the end
     return tail | last_waypoints(M, H, min_waypoints)
@@ -166,7 +166,7 @@ def settling_tails(assembly: "Assembly", X_W_cloud: dict, clouds: dict | None, d
             T_end = T[:, -1]
             if seg.target in moved:  # the target's observed frame
                 T_end = np.linalg.inv(moved[seg.target]) @ T_end
-            ends = np.einsum("mij,nj->mni", T_end[:, :3, :3], P) + T_end[:, None, :3, 3]  # (M,N,3)
+            ends = P @ np.swapaxes(T_end[:, :3, :3], -1, -2) + T_end[:, None, :3, 3]  # (M,N,3)
             d, _ = cKDTree(np.asarray(Q, float).reshape(-1, 3)).query(ends.reshape(-1, 3),
                                                                        distance_upper_bound=contact)
             on_target = np.isfinite(d).reshape(len(T_end), -1).any(axis=1)

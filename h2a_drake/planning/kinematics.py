@@ -181,16 +181,28 @@ class BatchedKinematics:
             return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, joint_names=names)
         return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, axes, prismatic, X_JC, names)
 
+    @property
+    def _joint_kinds(self) -> tuple:
+        """Per joint: (kind "prismatic" | "z" | "axis", whether X_JC is the identity), read once."""
+        cached = self.__dict__.get("_joint_kinds_cache")
+        if cached is None:
+            cached = tuple(("prismatic" if self.prismatic[i] else "z" if np.array_equal(self.axes[i], [0.0, 0.0, 1.0])
+                            else "axis", bool(np.array_equal(self.X_JC[i], np.eye(4))))
+                           for i in range(self.num_joints))
+            self.__dict__["_joint_kinds_cache"] = cached
+        return cached
+
     def _motion(self, i: int, qi: np.ndarray) -> np.ndarray:
         if self.axes is None:
             return _rot_z(qi)
-        if self.prismatic[i]:
+        kind, identity = self._joint_kinds[i]
+        if kind == "prismatic":
             M = _translate(qi, self.axes[i])
-        elif np.array_equal(self.axes[i], [0.0, 0.0, 1.0]):
+        elif kind == "z":
             M = _rot_z(qi)
         else:
             M = _rot_axis(qi, self.axes[i])
-        return M if np.array_equal(self.X_JC[i], np.eye(4)) else M @ self.X_JC[i]
+        return M if identity else M @ self.X_JC[i]
 
     def link_poses(self, q: np.ndarray) -> np.ndarray:
         """(N,n) -> (N,n+1,4,4) world poses of links 0..n."""
@@ -210,6 +222,14 @@ class BatchedKinematics:
         X_WL = self.link_poses(q) if X_WL is None else X_WL
         return X_WL[:, -1] @ self.X_L7E
 
+    @property
+    def _X_CJ(self) -> np.ndarray:
+        """(n,4,4) the joint frames in their child links' frames (X_JC⁻¹), computed once."""
+        cached = self.__dict__.get("_X_CJ_cache")
+        if cached is None:
+            cached = self.__dict__["_X_CJ_cache"] = np.linalg.inv(self.X_JC)
+        return cached
+
     def tcp_jacobian(self, q: np.ndarray, X_WL: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(X_WE (N,4,4), J (N,6,n)): rows 0-2 angular, 3-5 translational velocity of E's origin, in W."""
         X_WL = self.link_poses(q) if X_WL is None else X_WL
@@ -220,8 +240,8 @@ class BatchedKinematics:
             p = X_WL[:, 1:, :3, 3]
             J = np.concatenate([z, np.cross(z, pe - p)], axis=-1)  # (N,n,6)
             return X_WE, np.swapaxes(J, 1, 2)
-        X_WJ = X_WL[:, 1:] @ np.linalg.inv(self.X_JC)[None]  # joint child frames (N,n,4,4)
-        a = np.einsum("nkij,kj->nki", X_WJ[..., :3, :3], self.axes)  # axes in W (N,n,3)
+        X_WJ = X_WL[:, 1:] @ self._X_CJ[None]  # joint child frames (N,n,4,4)
+        a = (X_WJ[..., :3, :3] @ self.axes[:, :, None])[..., 0]  # axes in W (N,n,3); matmul: 10x einsum here
         p = X_WJ[..., :3, 3]
         rev = ~self.prismatic[None, :, None]
         J = np.concatenate([np.where(rev, a, 0.0), np.where(rev, np.cross(a, pe - p), a)], axis=-1)
@@ -268,23 +288,29 @@ def ik_dls(kin: BatchedKinematics, X_target: np.ndarray, q0: np.ndarray, *, iter
         if not np.all(np.isfinite(w) & (w > 0)):
             raise ValueError("ik_dls: joint_weights must be finite and > 0")
         inv_w = 1.0 / w
+    # Only the rows not yet within tol iterate (each row's update depends on that row alone, so the result
+    # is the same as iterating all of them: the converged ones would not move).
+    rows = np.arange(len(q))
+    lo, hi = kin.lower + limit_margin, kin.upper - limit_margin
     for _ in range(iterations):
-        X_WE, J = kin.tcp_jacobian(q)
-        e, res = pose_error(X_WE, X_target)
+        X_WE, J = kin.tcp_jacobian(q[rows])
+        e, res = pose_error(X_WE, X_target[rows])
         active = res > tol
         if not active.any():
             break
+        rows, J, e = rows[active], J[active], e[active]
         Jw = J * W[None, :, None]
         ew = e * W[None, :]
+        JwT = np.swapaxes(Jw, 1, 2)
         if inv_w is None:
-            A = Jw @ np.swapaxes(Jw, 1, 2) + lam2 * eye6
-            dq = np.einsum("nji,nj->ni", Jw, np.linalg.solve(A, ew[..., None])[..., 0])
+            A = Jw @ JwT + lam2 * eye6
+            dq = (JwT @ np.linalg.solve(A, ew[..., None]))[..., 0]
         else:
-            A = (Jw * inv_w) @ np.swapaxes(Jw, 1, 2) + lam2 * eye6
-            dq = inv_w * np.einsum("nji,nj->ni", Jw, np.linalg.solve(A, ew[..., None])[..., 0])
+            A = (Jw * inv_w) @ JwT + lam2 * eye6
+            dq = inv_w * (JwT @ np.linalg.solve(A, ew[..., None]))[..., 0]
         norm = np.abs(dq).max(axis=1, keepdims=True)
         dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-12))
-        q = np.where(active[:, None], np.clip(q + dq, kin.lower + limit_margin, kin.upper - limit_margin), q)
+        q[rows] = np.clip(q[rows] + dq, lo, hi)
     X_WE = kin.tcp_pose(q)
     _, res = pose_error(X_WE, X_target)
     return q, res
