@@ -61,11 +61,17 @@ def test_the_handle_aperture_is_the_hole_between_ring_and_body():
     beyond_ring = np.array([c[0] + info.handle_radius + 0.003, 0.0, c[2]])
     off_plane = hole + [0.0, ap.half_thickness + 0.002, 0.0]
     assert ap.contains(np.stack([hole, inside_body, beyond_ring, off_plane])).tolist() == [True, False, False, False]
+    # the body: inside the mug's wall (beyond the tolerance), not in the hole, not above the rim
+    above_rim = np.array([0.0, 0.0, info.rim_height + 0.004])
+    assert ap.in_body(np.stack([hole, inside_body, above_rim]), 0.003).tolist() == [False, True, False]
+    assert not Aperture((0, 0, 0), (0, 1, 0), 0.02, 0.01).in_body(inside_body).any()  # no body declared
     assert get_task("hang_mug_tree").apertures(types.SimpleNamespace(object=lambda n: types.SimpleNamespace(
         model="mug"))) == {"hang": ap}
     assert get_task("pour_in_bowl").apertures(None) == {}
     with pytest.raises(ValueError, match="unit vector"):
         Aperture((0, 0, 0), (0, 2, 0), 0.02, 0.01)
+    with pytest.raises(ValueError, match="positive height"):
+        Aperture((0, 0, 0), (0, 1, 0), 0.02, 0.01, body_radius=0.03)
 
 
 def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_its_body_misses():
@@ -78,6 +84,8 @@ def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_it
         "on": B_on,
         "on the ring": _pose([0, 0, -0.012]) @ B_on,  # the mug 12 mm lower: the branch in the ring's tube
         "into the body": _pose([0.03, 0, 0]) @ B_on,  # the branch 3 cm further in: through the mug's wall
+        # 1.5 cm further in: still through the hole, but 8 mm into the wall too (S1 seed 101, session 10)
+        "through the hole and the wall": _pose([0.015, 0, 0]) @ B_on,
         "beside the ring": _pose([-0.035, 0, 0]) @ B_on,  # the handle's ring passes outside the branch
         "past the tip": _pose([0, 0.2, 0]) @ B_on,  # the branch ends before the handle
     }
@@ -88,6 +96,7 @@ def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_it
                          {"mug": X_W_body0, "tree": np.eye(4)}, {"hang": handle_aperture("mug")},
                          ApertureTermParams())
     assert dict(zip(cases, miss.round(3).tolist())) == {"on": 0.0, "on the ring": 1.0, "into the body": 1.0,
+                                                       "through the hole and the wall": 1.0,
                                                        "beside the ring": 1.0, "past the tip": 1.0}
     # The success predicate agrees, but for the rod inside the ring (it only asks for the hole's outline):
     # a tree whose one branch is that rod threads the handle in "on" and "on the ring".
@@ -95,7 +104,7 @@ def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_it
                                                                       length=0.2),))
     threaded = [branch_threading(RigidTransform(B), RigidTransform(), info, tree_info, 0).threaded
                 for B in cases.values()]
-    assert threaded == [True, True, False, False, False]
+    assert threaded == [True, True, False, True, False, False]
     assert isinstance(branch_threading(RigidTransform(B_on), RigidTransform(), info, tree_info, 0), Threading)
 
 

@@ -270,8 +270,8 @@ def grasp_contact_sides(P_E: np.ndarray, hand, open_width: float, params: GraspT
         # body (a surface steeply slanted to the pad: a finger landing on a cylinder's flank, the worst
         # case), on the whole envelope of the window.
         def fit(w):
-            A = np.einsum("mn,mni,mnj->mij", w, phi, phi) + 1e-9 * np.eye(5)
-            coef = np.linalg.solve(A, np.einsum("mn,mni->mi", w * sy, phi)[..., None])[..., 0]
+            A = np.swapaxes(phi * w[..., None], 1, 2) @ phi + 1e-9 * np.eye(5)
+            coef = np.linalg.solve(A, np.swapaxes((w * sy)[:, None, :] @ phi, 1, 2))[..., 0]
             count = A[:, 0, 0]
             mean_u = A[:, 0, 1] / np.maximum(count, 1.0)
             ok = (count >= params.min_contact_points) & (A[:, 1, 1] / np.maximum(count, 1.0) - mean_u ** 2 > 0.05)
@@ -441,7 +441,7 @@ def tool_target_overlap(assembly: Assembly, object_clouds: dict, X_W_cloud: dict
             T = T_tool[:, :k]
             if T_target is not None:  # query in the target's observed frame
                 T = np.linalg.inv(T_target)[:, None] @ T
-            pts = np.einsum("mhij,nj->mhni", T[..., :3, :3], P) + T[..., None, :3, 3]  # (M,k,N,3)
+            pts = P @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]  # (M,k,N,3)
             d, _ = cKDTree(np.asarray(Q, float)).query(pts.reshape(-1, 3), distance_upper_bound=params.touch)
             close = np.isfinite(d).reshape(M, k, -1).sum(axis=2)
             w = before[:, :k]
@@ -460,8 +460,11 @@ class ApertureTermParams:
     its cloud; the target's observed points are read in the tool's body frame at the segment's last waypoint,
     and those in the task's :class:`~h2a_drake.tasks.base.Aperture` (n_in) and on its rim (n_rim, more than
     ``tolerance`` beyond the opening's edge: the target runs into the ring) counted. The miss is
-    ``clip(1 − min(1, n_in / points_for_pass) + min(1, n_rim / points_for_pass), 0, 1)``: a branch resting
-    on the top of the handle's hole passes, one through the ring's tube or one beside it does not.
+    ``clip(1 − min(1, n_in / points_for_pass) + min(1, (n_rim + n_body) / points_for_pass), 0, 1)``, with n_body
+    the points inside the tool's body (:meth:`~h2a_drake.tasks.base.Aperture.in_body`): a branch resting on the
+    top of the handle's hole passes, one through the ring's tube, one beside it, or one through the hole and
+    the mug's wall does not (HangMugTree S1 seed 101, session 10: the chosen hang threaded the handle 2.4 cm
+    from the ring's centre, its branch 1.6 cm into the mug's body; the mug stopped on it and fell).
 
     Why: the object–object prior learns the threading from demos whose cloud frames lean ~1.5 cm towards
     the camera, against a hole that leaves ~0.7 cm of play on each side of a branch, and nothing else in S
@@ -487,15 +490,16 @@ def aperture_miss(assembly: Assembly, object_clouds: dict, X_W_cloud: dict, X_W_
             Q = object_clouds.get(seg.target)
             Q = np.zeros((0, 3)) if Q is None else np.asarray(Q, float).reshape(-1, 3)
             if T_target is not None:  # where an earlier segment left the target
-                Q = np.einsum("mij,nj->mni", T_target[:, :3, :3], Q) + T_target[:, None, :3, 3]  # (M,N,3)
+                Q = Q @ np.swapaxes(T_target[:, :3, :3], -1, -2) + T_target[:, None, :3, 3]  # (M,N,3)
             else:
                 Q = np.broadcast_to(Q, (M,) + Q.shape)
             X_WT_end = T_tool[:, -1] @ np.asarray(X_W_body[seg.tool], float)  # the tool's body at the end
             X_TW = np.linalg.inv(X_WT_end)
-            P_T = np.einsum("mij,mnj->mni", X_TW[:, :3, :3], Q) + X_TW[:, None, :3, 3]
+            P_T = Q @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]
             inside, rim = aperture.classify(P_T, params.tolerance)
+            blocked = rim | aperture.in_body(P_T, params.tolerance)
             k = params.points_for_pass
-            miss = 1.0 - np.minimum(1.0, inside.sum(axis=1) / k) + np.minimum(1.0, rim.sum(axis=1) / k)
+            miss = 1.0 - np.minimum(1.0, inside.sum(axis=1) / k) + np.minimum(1.0, blocked.sum(axis=1) / k)
             total += np.clip(miss, 0.0, 1.0)
             n += 1
     return total / max(n, 1)

@@ -84,6 +84,8 @@ class Aperture:
     rim: float = 0.0
     side: tuple[float, float, float] | None = None
     side_offset: float = 0.0
+    body_radius: float = 0.0
+    body_height: float = 0.0
 
     def __post_init__(self):
         if not (self.radius > 0.0 and self.half_thickness > 0.0 and self.rim >= 0.0):
@@ -91,6 +93,9 @@ class Aperture:
                              f"{self.radius}, {self.half_thickness}, {self.rim}")
         if not np.isclose(np.linalg.norm(self.axis), 1.0, atol=1e-6):
             raise ValueError(f"aperture axis must be a unit vector, got {self.axis}")
+        if self.body_radius < 0.0 or (self.body_radius > 0.0 and self.body_height <= 0.0):
+            raise ValueError(f"an aperture's body needs a radius >= 0 and, with a radius, a positive height, got "
+                             f"{self.body_radius}, {self.body_height}")
 
     def classify(self, P: np.ndarray, tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(..., 3) points in the tool's body frame → (in the opening, on its rim), (...,) bool each."""
@@ -104,6 +109,16 @@ class Aperture:
         inside = slab & (radial <= self.radius)
         rim = slab & (radial >= self.radius + tolerance) & (radial <= self.radius + self.rim)
         return inside, rim
+
+    def in_body(self, P: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
+        """(..., 3) points in the tool's body frame → (...,) bool: more than ``tolerance`` inside the tool's body
+        cylinder (all False without one)."""
+        P = np.asarray(P, float)
+        if self.body_radius <= 0.0:
+            return np.zeros(P.shape[:-1], bool)
+        radial = np.linalg.norm(P[..., :2], axis=-1)
+        return (radial <= self.body_radius - tolerance) & (P[..., 2] >= tolerance) & \
+            (P[..., 2] <= self.body_height - tolerance)
 
     def contains(self, P: np.ndarray) -> np.ndarray:
         """(..., 3) points in the tool's body frame → (...,) bool: in the opening."""

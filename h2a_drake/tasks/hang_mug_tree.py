@@ -98,7 +98,8 @@ def handle_aperture(model: str) -> Aperture:
                     radius=float(info.handle_radius - info.handle_tube_radius),
                     half_thickness=float(info.handle_tube_radius + voxel),
                     rim=float(2 * info.handle_tube_radius), side=tuple(float(v) for v in outward),
-                    side_offset=float(info.outer_radius - np.hypot(c[0], c[1])))
+                    side_offset=float(info.outer_radius - np.hypot(c[0], c[1])),
+                    body_radius=float(info.outer_radius), body_height=float(info.rim_height))
 
 
 def _is_capsule(shape) -> bool:
