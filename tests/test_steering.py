@@ -104,7 +104,7 @@ def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
                            feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2,
                            max_segment_evaluations=3 * budget * 2)
     out = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), params)
-    assert out.success and out.num_evaluations == 2 * budget  # the second attempt is feasible: it stops there
+    assert out.success and out.num_evaluations == 2 * budget and out.attempts == 2  # feasible second: stops there
     none = compose(_AttemptProblem(feasible_from=99, calls_per_attempt=per), params)
     assert not none.success and none.num_evaluations == 3 * budget  # every attempt spent, the best kept
     once = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), dc.replace(params, restarts=0))
@@ -115,3 +115,25 @@ def test_an_infeasible_composition_is_composed_again_from_fresh_noise(method):
     capped = dc.replace(params, max_segment_evaluations=2 * budget * 2 - 1)
     hurried = compose(_AttemptProblem(feasible_from=1, calls_per_attempt=per), capped)
     assert not hurried.success and hurried.num_evaluations == budget
+
+
+@pytest.mark.parametrize("method", ["steering", "rejection"])
+def test_no_further_attempt_starts_when_it_would_overrun_the_time_budget(method):
+    from h2a_drake.steering.compose import ComposeParams, compose
+
+    m, T, c = 64, toy_priors()[0].num_steps, ParallelConstraint()
+    budget, per = m * (T + 1), T + 1
+    params = ComposeParams(method=method, steering=SteeringParams(num_particles=m, beta=1.0, seed=3),
+                           feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2,
+                           max_segment_evaluations=3 * budget * 2)
+    never = _AttemptProblem(feasible_from=99, calls_per_attempt=per)
+    free = compose(never, dc.replace(params, restart_time_budget_s=None))
+    assert free.attempts == 3 and not free.stopped_for_time
+    # A budget no second attempt fits in (any attempt takes some time): one attempt, and the result says why.
+    never = _AttemptProblem(feasible_from=99, calls_per_attempt=per)
+    hurried = compose(never, dc.replace(params, restart_time_budget_s=0.0))
+    assert hurried.attempts == 1 and hurried.stopped_for_time and hurried.num_evaluations == budget
+    # A feasible first attempt never restarts, whatever the budget.
+    at_once = _AttemptProblem(feasible_from=0, calls_per_attempt=per)
+    done = compose(at_once, dc.replace(params, restart_time_budget_s=0.0))
+    assert done.success and done.attempts == 1 and not done.stopped_for_time

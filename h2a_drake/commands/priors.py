@@ -110,7 +110,8 @@ def _run_eval_prior(args: argparse.Namespace) -> int:
               f"{s['reference_median_final_trans_m'] * 100:.2f} cm, {s['reference_median_final_rot_deg']:.2f} deg "
               f"({s['reference_within_tol_frac'] * 100:.0f}% within); the nearest of all "
               f"{s['reference_num_train']}  {s['nearest_train_median_final_trans_m'] * 100:.2f} cm, "
-              f"{s['nearest_train_median_final_rot_deg']:.2f} deg ({s['nearest_train_within_tol_frac'] * 100:.0f}% within)")
+              f"{s['nearest_train_median_final_rot_deg']:.2f} deg "
+              f"({s['nearest_train_within_tol_frac'] * 100:.0f}% within)")
     if args.json:
         write_json_atomic(args.json, {"checkpoint": str(args.checkpoint), "data": str(args.data),
                                       "summary": s, "per_demo": res.per_demo})

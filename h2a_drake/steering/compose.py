@@ -520,6 +520,10 @@ class CompositionResult:
     #: The next compositions to plan when the chosen one fails in the trajectory optimiser, best first
     #: (see :attr:`ComposeParams.plan_candidates`); each with no alternatives of its own.
     alternatives: list = dc.field(default_factory=list)
+    #: Composition attempts made (see :attr:`ComposeParams.restarts`), and whether a further one was due but
+    #: not started for :attr:`ComposeParams.restart_time_budget_s`.
+    attempts: int = 1
+    stopped_for_time: bool = False
 
 
 #: Seed offset between composition attempts (see :attr:`ComposeParams.restarts`).
@@ -548,6 +552,12 @@ class ComposeParams:
     #: core), one of PrepareTable's four phases (~20 s). Counted, not timed, so a plan stays reproducible under
     #: its seed on any machine.
     max_segment_evaluations: int = 3 * 64 * 21 * 2
+    #: ... and while the attempts so far plus one more of their mean duration stay within this many seconds
+    #: (None: no time rule). One ``h2a run`` must plan in 30 s on 2 cores (issue 7), and the trajectory
+    #: optimiser takes 3-5 s after the composition: on one core an attempt takes ~10 s for the Panda's hang
+    #: (two fit), ~17 s for TIAGo's (one does; three took its plans to 50 s). The one rule here that depends
+    #: on the machine, like the trajectory optimiser's own time budgets; the result records the attempts made.
+    restart_time_budget_s: float | None = 22.0
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
@@ -561,8 +571,14 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
     runs, evaluations = [], 0
     budget = params.steering.num_particles * (problem.priors[0].num_steps + 1)  # Γ evaluations per attempt
     per_attempt = budget * len(problem.priors)
+    stopped_for_time = False
     for attempt in range(params.restarts + 1):
         if attempt and (attempt + 1) * per_attempt > params.max_segment_evaluations:
+            break
+        elapsed = time.perf_counter() - t0
+        if attempt and params.restart_time_budget_s is not None and \
+                elapsed * (attempt + 1) / attempt > params.restart_time_budget_s:
+            stopped_for_time = True
             break
         seed = params.steering.seed + RESTART_SEED_STRIDE * attempt
         if params.method == "steering":
@@ -600,6 +616,8 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
             wall_time_s=time.perf_counter() - t0,
             history=history,
             final_scores=final_scores,
+            attempts=len(runs),
+            stopped_for_time=stopped_for_time,
         )
 
     out = one(order[0])
