@@ -41,6 +41,27 @@ def success_table(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def failure_table(results: list[dict]) -> str:
+    """Markdown: every failed trial, with the stage that failed, its reason, and (execution failures) where the
+    robot last touched the grasped object (see :class:`~h2a_drake.execution.monitor.HoldMonitor`). Empty when
+    every trial succeeded."""
+    failed = [r for r in results if not r["success"]]
+    if not failed:
+        return ""
+
+    def cell(text) -> str:
+        text = str(text or "").replace("|", "/").replace("\n", " ")
+        return text if len(text) <= 110 else text[:107] + "..."
+
+    lines = ["| task | variant | method | seed | stage | reason | last touched |", "|---|---|---|---|---|---|---|"]
+    for r in failed:
+        f = r.get("failure_reason") or {}
+        f = f if isinstance(f, dict) else {"reason": f}
+        lines.append(f"| {TASK_TITLES.get(r['task'], r['task'])} | {r['variant']} | {r['method']} | {r['seed']} | "
+                     f"{cell(f.get('stage'))} | {cell(f.get('reason'))} | {cell(f.get('last_touched'))} |")
+    return "\n".join(lines) + "\n"
+
+
 def throughput(results: list[dict]) -> dict:
     """Successes per hour of wall time (planning + simulation) per method."""
     out = {}
@@ -56,7 +77,9 @@ def write_report(results: list[dict], out_dir: str | Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     results = sorted(results, key=lambda r: (r["task"], r["variant"], r["method"], r["seed"]))
     write_json_atomic(out_dir / "trials.json", {"trials": results})
-    write_text_atomic(out_dir / "table.md", success_table(results))
+    failures = failure_table(results)
+    write_text_atomic(out_dir / "table.md",
+                      success_table(results) + (f"\n## Failures\n\n{failures}" if failures else ""))
     tp = throughput(results)
     import matplotlib
 

@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from h2a_drake.cli import main
-from h2a_drake.evaluation import success_table, throughput, write_report
+from h2a_drake.evaluation import failure_table, success_table, throughput, write_report
 from h2a_drake.paths import DIAGRAMS_DIR
 
 POUR = str(DIAGRAMS_DIR / "pour_in_bowl.scenarios.yaml")
@@ -56,8 +56,19 @@ def test_success_table_and_throughput(tmp_path):
     assert lines[2].startswith("| steering | 1.00 (4/4)") and "0.50 (2/4)" in lines[3]
     tp = throughput(results)
     assert tp["steering"] == pytest.approx(12 / (12 * 30 / 3600)) and tp["rejection"] < tp["steering"]
+    failed = next(r for r in results if not r["success"])
+    failed["failure_reason"] = {"stage": "execution", "reason": "spilled: 3/20 spheres in the bowl (need 80%)",
+                                "last_touched": "the cup last touched the robot at 9.10 s (in open_hand)"}
     paths = write_report(results, tmp_path / "eval")
     assert json.loads(paths["trials"].read_text())["trials"][0]["task"] == "pour_in_bowl"
+    text = paths["table"].read_text()
+    assert text.startswith("| method | PourInBowl S1") and "| steering | 1.00 (4/4)" in text
+    assert "## Failures" in text
+    rows = [x for x in text.split("## Failures")[1].splitlines() if x.startswith("| PourInBowl")]
+    assert len(rows) == sum(not r["success"] for r in results)  # one row per failed trial
+    assert "| execution | spilled: 3/20 spheres in the bowl (need 80%) | the cup last touched the robot at 9.10 s" \
+        in text
+    assert failure_table([r for r in results if r["success"]]) == ""
     assert paths["plot"].read_bytes()[:4] == b"\x89PNG"
 
 
