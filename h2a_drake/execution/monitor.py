@@ -16,9 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from h2a_drake.robots.kinds import robot_model_instances
-
-#: Geometries closer than this (m) touch (as the tasks' success checks: hydroelastic contact sinks ~1 mm).
-TOUCH_DISTANCE = 0.002
+from h2a_drake.tasks.base import TOUCH_DISTANCE
 
 
 class HoldMonitor:

@@ -14,6 +14,7 @@ of joint i). The Panda: n = 7, ``X_WL`` (N,8,4,4).
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -181,16 +182,11 @@ class BatchedKinematics:
             return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, joint_names=names)
         return cls(X_WL0, np.array(X_PJ), X_L7E, lower, upper, body_link, body_X_L, axes, prismatic, X_JC, names)
 
-    @property
+    @functools.cached_property
     def _joint_kinds(self) -> tuple:
         """Per joint: (kind "prismatic" | "z" | "axis", whether X_JC is the identity), read once."""
-        cached = self.__dict__.get("_joint_kinds_cache")
-        if cached is None:
-            cached = tuple(("prismatic" if self.prismatic[i] else "z" if np.array_equal(self.axes[i], [0.0, 0.0, 1.0])
-                            else "axis", bool(np.array_equal(self.X_JC[i], np.eye(4))))
-                           for i in range(self.num_joints))
-            self.__dict__["_joint_kinds_cache"] = cached
-        return cached
+        return tuple(("prismatic" if self.prismatic[i] else "z" if np.array_equal(self.axes[i], [0.0, 0.0, 1.0])
+                      else "axis", bool(np.array_equal(self.X_JC[i], np.eye(4)))) for i in range(self.num_joints))
 
     def _motion(self, i: int, qi: np.ndarray) -> np.ndarray:
         if self.axes is None:
@@ -222,13 +218,10 @@ class BatchedKinematics:
         X_WL = self.link_poses(q) if X_WL is None else X_WL
         return X_WL[:, -1] @ self.X_L7E
 
-    @property
+    @functools.cached_property
     def _X_CJ(self) -> np.ndarray:
         """(n,4,4) the joint frames in their child links' frames (X_JC⁻¹), computed once."""
-        cached = self.__dict__.get("_X_CJ_cache")
-        if cached is None:
-            cached = self.__dict__["_X_CJ_cache"] = np.linalg.inv(self.X_JC)
-        return cached
+        return np.linalg.inv(self.X_JC)
 
     def tcp_jacobian(self, q: np.ndarray, X_WL: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(X_WE (N,4,4), J (N,6,n)): rows 0-2 angular, 3-5 translational velocity of E's origin, in W."""

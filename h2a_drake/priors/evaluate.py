@@ -17,7 +17,7 @@ demonstrations drawn at random stand in for the K samples (a prior that had lear
 distribution exactly, whatever the clouds), and the nearest of all training demonstrations. A demonstrator
 who varies where and how far it pours leaves a min-of-K error that no prior conditioned on the two clouds
 alone can go below: PourInBowl's synthetic demos spread their final tilt over 92-123 deg and the pour point
-over 10-16 cm from the bowl's axis, so 16 training pours miss a held-out one by 3.9 cm / 19 deg (median).
+over 10-16 cm from the bowl's axis, so 16 training pours miss a held-out one by 4.0 cm / 19 deg (median).
 """
 
 from __future__ import annotations

@@ -50,6 +50,9 @@ class Outcome:
 
 
 TABLE_TOP_Z = 0.0
+#: Geometries closer than this (m) count as touching (hydroelastic contact penetrates ~1 mm): the tasks'
+#: success checks and the execution's HoldMonitor.
+TOUCH_DISTANCE = 0.002
 
 
 def placement_pose(placement: ObjectPlacement, rng: np.random.Generator | None) -> RigidTransform:

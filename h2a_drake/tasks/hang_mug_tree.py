@@ -26,10 +26,8 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from h2a_drake.config import Scenario
 from h2a_drake.robots.kinds import robot_model_instances
-from h2a_drake.tasks.base import TABLE_TOP_Z, Aperture, Outcome, Phase, PhaseType, Task
+from h2a_drake.tasks.base import TABLE_TOP_Z, TOUCH_DISTANCE, Aperture, Outcome, Phase, PhaseType, Task
 
-#: Geometries closer than this (m) count as touching (hydroelastic contact penetrates ~1 mm).
-TOUCH_DISTANCE = 0.002
 #: At rest: speed of the mug's origin (m/s) and angular speed (rad/s) under these.
 REST_SPEED = 0.01
 REST_ANGULAR_SPEED = 0.1
