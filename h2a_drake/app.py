@@ -1,8 +1,10 @@
 """``MakeAppDiagram``: station → PointCloudPerception → PriorSampler → Steering → KinematicTrajectoryOptimizer →
-Executor → station, and :func:`run_trial`, which runs it once (``h2a run``).
+InHandCorrection → Executor → station, and :func:`run_trial`, which runs it once (``h2a run``).
 
 The slow stages run once per plan in forced unrestricted updates, in pipeline order, at the start of the
-trial; then the simulator advances while the Executor streams the plan to the station. The app's systems
+trial; then the simulator advances while the Executor streams the plan to the station. In the hold before
+each object–object segment the InHandCorrection's event is forced too (:func:`execute_with_corrections`): it
+measures the held tool with the cameras and re-aims the rest of the plan by where the tool sits in the hand. The app's systems
 read only the station's non-``sim.`` ports; the ``sim.`` ports are used after the trial by the task's
 success predicate.
 """
@@ -45,6 +47,9 @@ class AppConfig:
     rest_timeout_s: float = 6.0
     velocity_scale: float = 0.35
     acceleration_scale: float = 0.3
+    #: Look at a held tool again before each object–object segment and re-aim the rest of the plan by where
+    #: it sits in the hand (:mod:`h2a_drake.systems.in_hand_correction`).
+    in_hand_correction: bool = True
 
 
 def config_for_robot(config: AppConfig, scenario: Scenario) -> AppConfig:
@@ -159,8 +164,28 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     builder.Connect(steering.GetOutputPort("plan_request"), kto.GetInputPort("plan_request"))
     builder.Connect(steering.GetOutputPort("plan_alternatives"), kto.GetInputPort("plan_alternatives"))
 
+    from h2a_drake.systems.in_hand_correction import InHandCorrection, InHandCorrectionParams
+
+    anchors = {name: a.center for name, a in task.apertures(scenario).items() if a is not None}
+
+    corrector = builder.AddNamedSystem("in_hand_correction", InHandCorrection(InHandCorrectionParams(
+        enabled=config.in_hand_correction, camera_names=cams,
+        objects=[(o.name, o.model) for o in scenario.objects if not o.fixed], planner=kto_params,
+        second_look=task.second_look(), anchors=anchors,
+        **({} if kind == "panda" else {"finger_width": scenario.robot.hand_open_width}))))
+    builder.Connect(kto.GetOutputPort("plan"), corrector.GetInputPort("plan"))
+    for name in ("plan_request", "plan_alternatives"):
+        builder.Connect(steering.GetOutputPort(name), corrector.GetInputPort(name))
+    builder.Connect(steering.GetOutputPort("planning_scene_cloud"), corrector.GetInputPort("scene_cloud"))
+    builder.Connect(steering.GetOutputPort("planning_object_clouds"), corrector.GetInputPort("object_clouds"))
+    builder.Connect(perception.GetOutputPort("perception"), corrector.GetInputPort("perception"))
+    for cam in cams if config.in_hand_correction else []:
+        for signal in (ports.DEPTH_IMAGE, ports.CAMERA_POSE, ports.CAMERA_INFO):
+            builder.Connect(station.GetOutputPort(f"{cam}.{signal}"), corrector.GetInputPort(f"{cam}.{signal}"))
+    builder.Connect(station.GetOutputPort(ports.ARM_STATE_ESTIMATED), corrector.GetInputPort(ports.ARM_STATE_ESTIMATED))
+
     to_exec = builder.AddNamedSystem("plan_to_execution", _PlanToExecution(scenario.robot.hand_open_width))
-    builder.Connect(kto.GetOutputPort("plan"), to_exec.get_input_port())
+    builder.Connect(corrector.GetOutputPort("plan"), to_exec.get_input_port())
     exec_params = ExecutorParams(velocity_scale=0.6, acceleration_scale=0.6, jerk_scale=0.2)
     if kind != "panda":
         vmax, amax, jmax = motion_limits(kind)
@@ -174,7 +199,7 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     builder.Connect(executor.GetOutputPort(ports.HAND_COMMAND), station.GetInputPort(ports.HAND_COMMAND))
 
     systems = {"station": station, "perception": perception, "prior_sampler": sampler, "steering": steering,
-               "trajectory_optimizer": kto, "executor": executor}
+               "trajectory_optimizer": kto, "in_hand_correction": corrector, "executor": executor}
     if mcap_log is not None:
         from h2a_drake.systems.mcap_logger import McapLogger
 
@@ -252,24 +277,45 @@ def advance_until_judged(simulator, judge, t_end: float, rest_timeout_s: float, 
     past ``t_end``: a mug released onto a branch swings for a few seconds before it hangs still, and is judged
     once it has come to rest (or is still moving at the timeout). Every other verdict is final at once.
     ``monitor`` (a callable of the simulated time) is called every ``monitor_period_s`` on the way."""
-    def advance(t_to: float):
-        if monitor is None:
-            simulator.AdvanceTo(t_to)
-            return
-        t = simulator.get_context().get_time()
-        while t < t_to - 1e-9:
-            t = min(t + monitor_period_s, t_to)
-            simulator.AdvanceTo(t)
-            monitor(t)
-
-    advance(t_end)
+    advance_to(simulator, t_end, monitor, monitor_period_s)
     outcome = judge()
     t, t_last = t_end, t_end + max(rest_timeout_s, 0.0)
     while not outcome.success and outcome.reason.startswith("still_moving") and t < t_last - 1e-9:
         t = min(t + poll_s, t_last)
-        advance(t)
+        advance_to(simulator, t, monitor, monitor_period_s)
         outcome = judge()
     return outcome
+
+
+def advance_to(simulator, t_to: float, monitor=None, monitor_period_s: float = MONITOR_PERIOD_S):
+    """``simulator.AdvanceTo(t_to)``, calling ``monitor(t)`` every ``monitor_period_s`` on the way (if given)."""
+    if monitor is None:
+        simulator.AdvanceTo(t_to)
+        return
+    t = simulator.get_context().get_time()
+    while t < t_to - 1e-9:
+        t = min(t + monitor_period_s, t_to)
+        simulator.AdvanceTo(t)
+        monitor(t)
+
+
+def execute_with_corrections(simulator, corrector, hand_open_width: float, monitor=None) -> float:
+    """Advances ``simulator`` through every in-hand observation of the plan (forcing ``corrector``'s event
+    in each hold, :class:`~h2a_drake.systems.in_hand_correction.InHandCorrection`) and returns the duration of
+    the plan as it stands after them (from the plan's start, t = 0)."""
+    from h2a_drake.execution.plan import plan_from_phases
+
+    root = simulator.get_mutable_context()
+    context = corrector.GetMyMutableContextFromRoot(root)
+    while True:
+        times = corrector.observation_times(context, hand_open_width)
+        if not times:
+            break
+        advance_to(simulator, times[0], monitor)
+        corrector.ExecuteForcedEvents(corrector.GetMyMutableContextFromRoot(root))
+        context = corrector.GetMyMutableContextFromRoot(root)
+    plan = corrector.GetOutputPort("plan").Eval(context)
+    return plan_from_phases(plan, hand_open_width).duration
 
 
 def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None, mcap_path: Path | None = None,
@@ -316,9 +362,6 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
                       "composition_feasible": steering_out.get("feasible"),
                       "alternatives_refused": len(plan.refused)}
             return _failed(scenario, seed, config, reason, planning_time, n_assemblies, steering_out)
-        from h2a_drake.execution.plan import plan_from_phases
-
-        duration = plan_from_phases(plan, scenario.robot.hand_open_width).duration
         if meshcat is not None:
             from h2a_drake.views import animate_particles, publish_plan
 
@@ -336,11 +379,18 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
                                    if ph.type == PhaseType.AGENT_OBJECT and ph.objects])
         executor = systems["executor"]
         plant_context, executor_context = plant.GetMyContextFromRoot(root), executor.GetMyContextFromRoot(root)
+
+        def monitor(t):
+            held.sample(plant_context, t, executor.GetOutputPort("status").Eval(executor_context).phase)
+
+        # Through the in-hand observations (the plan may be re-aimed there), then to the end, and judged.
+        corrector = systems["in_hand_correction"]
+        duration = execute_with_corrections(simulator, corrector, scenario.robot.hand_open_width, monitor)
+        steering_out["in_hand_corrections"] = corrector.GetOutputPort("corrections").Eval(
+            corrector.GetMyContextFromRoot(root))
         outcome = advance_until_judged(
             simulator, lambda: task.check_success(plant, plant_context, scenario),
-            duration + config.settle_time_s, config.rest_timeout_s,
-            monitor=lambda t: held.sample(plant_context, t,
-                                          executor.GetOutputPort("status").Eval(executor_context).phase))
+            duration + config.settle_time_s, config.rest_timeout_s, monitor=monitor)
         if meshcat is not None:
             meshcat.StopRecording()
             meshcat.PublishRecording()

@@ -114,6 +114,9 @@ def test_demo_runs_the_whole_diagram_and_writes_a_replay(tmp_path, capsys):
     # it planned every phase and executed them (a failure would name its stage; never a bare "failed")
     assert result["num_assemblies"] == 64 * 21 and result["sim_time_s"] > 5.0
     assert result["success"] or result["failure_reason"]["stage"] == "execution"
+    # The container (a cup) was looked at once, held before the pour, and the report says what came of it.
+    (look,) = result["in_hand_corrections"]
+    assert look["tool"] == "container" and look["reason"]
     assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
 
 
@@ -169,6 +172,6 @@ def test_an_unexpected_trial_error_is_recorded_not_raised(monkeypatch):
         raise ZeroDivisionError("division by zero")
 
     monkeypatch.setattr(h2a_drake.app, "run_trial", broken)
-    r = _eval_one((POUR, "S1", 0, "rejection", 8, None))
+    r = _eval_one((POUR, "S1", 0, "rejection", 8, None, True))
     assert r["success"] is False and r["failure_reason"]["stage"] == "error"
     assert r["failure_reason"]["reason"].startswith("ZeroDivisionError: division by zero")

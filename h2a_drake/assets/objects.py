@@ -618,6 +618,17 @@ def object_mesh(name: str) -> trimesh.Trimesh:
     return _built(name)[0].mesh.copy()
 
 
+def symmetry_axis(name: str) -> np.ndarray | None:
+    """The body-frame axis (through the origin) about which ``name`` is rotationally symmetric (a cup or bowl
+    without a handle, a plate: +z), or None. A registration of its surface cannot tell a turn about it."""
+    params = _CATALOGUE.get(name)
+    if params is None:
+        raise H2AError(f"unknown object model {name!r}")
+    if isinstance(params, PlateParams) or (isinstance(params, ContainerParams) and not params.handle):
+        return np.array([0.0, 0.0, 1.0])
+    return None
+
+
 def sample_points(name: str, n: int, seed: int = 0) -> np.ndarray:
     """``n`` points sampled uniformly (by area) on the visual surface of ``name``, body frame, (n, 3)."""
     if int(n) != n or n < 1:

@@ -22,6 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mcap", type=Path, metavar="OUT", help="record an MCAP run log (foxglove schemas)")
     p.add_argument("--html", type=Path, metavar="OUT", help="write the Meshcat replay as HTML")
     p.add_argument("--meshcat", action="store_true", help="serve Meshcat while running")
+    p.add_argument("--open-loop", action="store_true",
+                   help="execute the plan as planned: no look at the held tool before it is used (no in-hand correction)")
     p.set_defaults(func=_run_run)
 
     p = subparsers.add_parser("eval", help="trials over scenarios, variants, seeds and methods; Tab. 1 and throughput")
@@ -38,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "127.0.0.1 for this run); needs pip install .[ray]")
     p.add_argument("--resume", action="store_true",
                    help="keep the trials already in DIR/trials.partial.jsonl (an interrupted eval) and run the rest")
+    p.add_argument("--open-loop", action="store_true",
+                   help="execute the plan as planned: no look at the held tool before it is used (no in-hand correction)")
     p.set_defaults(func=_run_eval)
 
 
@@ -47,7 +51,7 @@ def _config(args, method: str):
     if args.particles < 1:
         raise H2AError("--particles must be >= 1")
     return AppConfig(method=method, num_particles=args.particles, beta=getattr(args, "beta", 5.0),
-                     priors_dir=args.priors or PRIORS_DIR)
+                     priors_dir=args.priors or PRIORS_DIR, in_hand_correction=not args.open_loop)
 
 
 def _run_run(args: argparse.Namespace) -> int:
@@ -70,8 +74,7 @@ def _run_run(args: argparse.Namespace) -> int:
     result = run_trial(scenario, args.seed, config, meshcat=meshcat, mcap_path=args.mcap, phases=phases,
                        priors=priors)
     out = result.to_json()
-    brief = {k: out[k] for k in ("task", "variant", "seed", "method", "success", "failure_reason",
-                                 "planning_wall_time_s", "num_assemblies", "sim_time_s")}
+    brief = brief_result(out)
     print(json.dumps(brief, indent=2))
     if args.json:
         write_json_atomic(args.json, brief | {"composition": out["composition"], "details": out["details"]})
@@ -80,8 +83,20 @@ def _run_run(args: argparse.Namespace) -> int:
     return 0 if result.success else 1
 
 
+def brief_result(out: dict) -> dict:
+    """The lines of a trial (:meth:`h2a_drake.app.RunResult.to_json`) that ``h2a run`` and ``h2a demo`` print:
+    the outcome, the planning figures, and what each look at a held tool found and did
+    (:mod:`h2a_drake.systems.in_hand_correction`)."""
+    brief = {k: out[k] for k in ("task", "variant", "seed", "method", "success", "failure_reason",
+                                 "planning_wall_time_s", "num_assemblies", "sim_time_s")}
+    brief["in_hand_corrections"] = [
+        {k: r[k] for k in ("tool", "corrected", "reason", "correction_cm", "correction_deg") if k in r}
+        for r in (out.get("composition") or {}).get("in_hand_corrections", [])]
+    return brief
+
+
 def _eval_one(job) -> dict:
-    file, name, seed, method, particles, priors = job
+    file, name, seed, method, particles, priors, correction = job
     import torch
 
     torch.set_num_threads(1)
@@ -89,7 +104,8 @@ def _eval_one(job) -> dict:
     from h2a_drake.config import load_scenario
 
     scenario = load_scenario(file, name)
-    config = AppConfig(method=method, num_particles=particles, priors_dir=Path(priors) if priors else PRIORS_DIR)
+    config = AppConfig(method=method, num_particles=particles, priors_dir=Path(priors) if priors else PRIORS_DIR,
+                       in_hand_correction=correction)
     failed = lambda stage, reason: {  # noqa: E731
         "task": scenario.task, "variant": name, "seed": seed, "method": method, "success": False,
         "failure_reason": {"stage": stage, "reason": reason}, "planning_wall_time_s": 0.0, "num_assemblies": 0,
@@ -142,7 +158,8 @@ def _run_eval(args: argparse.Namespace) -> int:
             load_priors(_config(args, methods[0]), scenario)  # and on a missing prior
             for s in seeds:
                 for m in methods:
-                    jobs.append((str(f), n, s, m, args.particles, str(args.priors) if args.priors else None))
+                    jobs.append((str(f), n, s, m, args.particles, str(args.priors) if args.priors else None,
+                                 not args.open_loop))
     args.out.mkdir(parents=True, exist_ok=True)
     partial = args.out / "trials.partial.jsonl"
     kept = {}

@@ -187,8 +187,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     meshcat = start_meshcat()
     result = run_trial(scenario, args.seed, config, meshcat=meshcat, phases=phases, priors=priors)
     out = result.to_json()
-    print(json.dumps({k: out[k] for k in ("task", "variant", "seed", "method", "success", "failure_reason",
-                                          "planning_wall_time_s", "num_assemblies", "sim_time_s")}, indent=2))
+    from h2a_drake.commands.run import brief_result
+
+    print(json.dumps(brief_result(out), indent=2))
     write_text_atomic(args.html, meshcat.StaticHtml())
     print(f"replay written to {args.html} (open it in a browser)")
     return 0 if result.success else 1

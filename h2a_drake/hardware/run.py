@@ -151,8 +151,16 @@ def make_app_over_lcm(scenario: Scenario, seed: int, config, phases, priors, *, 
     lcm = lcm if lcm is not None else in_process_lcm("app")
     robot = MakeSimRobot(scenario, seed, lcm=lcm, meshcat=meshcat, camera_period_s=camera_period_s)
     station = MakeStation(scenario, seed, lcm=lcm)
-    app, systems = MakeAppDiagram(station, scenario, dc.replace(config, seed=seed), phases, priors)
+    app, systems = MakeAppDiagram(station, scenario, _without_correction(dc.replace(config, seed=seed)), phases,
+                                  priors)
     return robot, app, systems
+
+
+def _without_correction(config):
+    """``config`` without the in-hand correction: these loops stream the plan as planned (the LCM sim robot
+    publishes its images once, at the start, by default; and on hardware the re-aiming would have to run
+    while the robot holds, in real time), so the plan executes open loop, as before the correction."""
+    return dc.replace(config, in_hand_correction=False)
 
 
 def _plan(systems, root):
@@ -240,7 +248,7 @@ def run_app_on_hardware(scenario: Scenario, config, *, lcm=None, realtime_rate: 
     hw = hardware_backend(scenario)
     phases, priors = load_priors(config, scenario)
     station = MakeStation(scenario, lcm=lcm)
-    app, systems = MakeAppDiagram(station, scenario, config, phases, priors)
+    app, systems = MakeAppDiagram(station, scenario, _without_correction(config), phases, priors)
     simulator = Simulator(app)
     simulator.set_target_realtime_rate(realtime_rate)
     progress(f"waiting for the robot on {hw.lcm_url} (status {hw.status_wait_s} s, cameras {hw.camera_wait_s} s)")

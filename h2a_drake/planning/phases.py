@@ -261,8 +261,10 @@ def _plan_phase(cache: WorldCache, q_cur: np.ndarray, ph: PhaseRequest, grasp: d
 
 
 def plan_phases(cache: WorldCache, q_start: np.ndarray, phases: list[PhaseRequest],
-                params: TrajOptParams | None = None) -> PlanResult:
-    """Plans the phases in order (module docstring)."""
+                params: TrajOptParams | None = None, grasp: dict | None = None) -> PlanResult:
+    """Plans the phases in order (module docstring). ``grasp``: object name -> (N,3) cloud in the TCP frame E
+    of an object already held at ``q_start`` (by default an attached object's cloud is taken into E where
+    the first phase that carries it starts: right for a plan that starts before the grasp)."""
     params = params or TrajOptParams()
     q_cur = np.asarray(q_start, float).reshape(-1)
     for ph in phases:
@@ -270,7 +272,7 @@ def plan_phases(cache: WorldCache, q_start: np.ndarray, phases: list[PhaseReques
             raise H2AError(f"phase {ph.name!r}: waypoints of {ph.waypoints.shape[1]} joints for a robot of "
                            f"{q_cur.size}")
     done: list[PhasePlan] = []
-    grasp: dict = {}  # attached object -> its cloud in E
+    grasp = {k: np.asarray(v, float).reshape(-1, 3) for k, v in (grasp or {}).items()}  # attached -> cloud in E
     for ph in phases:
         attempt = _plan_phase(cache, q_cur, ph, grasp, done, params)
         if isinstance(attempt, PlanResult) and ph.fallback is not None:

@@ -45,6 +45,40 @@ class PointCloudPerceptionParams:
     finger_width: float | None = None
 
 
+def declare_camera_inputs(system: LeafSystem, camera_names: list[str], *, rgb: bool = True,
+                          labels: bool = False) -> list[dict]:
+    """Declares each camera's input ports on ``system`` (``{name}.depth_image``, ``.X_WC``, ``.intrinsics``,
+    optionally ``.rgb_image`` and the sim's ``sim.{name}.label_image``); returns them per camera as a dict."""
+    cams = []
+    for name in camera_names:
+        ports = {
+            "depth": system.DeclareAbstractInputPort(f"{name}.depth_image", AbstractValue.Make(ImageDepth32F())),
+            "X_WC": system.DeclareAbstractInputPort(f"{name}.X_WC", AbstractValue.Make(RigidTransform())),
+            "K": system.DeclareAbstractInputPort(f"{name}.intrinsics", AbstractValue.Make(CameraInfo(2, 2, np.pi / 2))),
+        }
+        if rgb:
+            ports["rgb"] = system.DeclareAbstractInputPort(f"{name}.rgb_image", AbstractValue.Make(ImageRgba8U()))
+        if labels:
+            ports["label"] = system.DeclareAbstractInputPort(f"sim.{name}.label_image",
+                                                             AbstractValue.Make(ImageLabel16I()))
+        cams.append(ports)
+    return cams
+
+
+def camera_clouds(cams: list[dict], context, depth_min: float, depth_max: float) -> list[tuple]:
+    """The cameras' depth images (ports of :func:`declare_camera_inputs`) back-projected into W: one
+    (points (N,3), colours (N,3) in [0,1] or None) pair per camera."""
+    clouds = []
+    for ports in cams:
+        depth = np.asarray(ports["depth"].Eval(context).data)[..., 0]
+        K = ports["K"].Eval(context)
+        X_WC = ports["X_WC"].Eval(context).GetAsMatrix4()
+        rgb = np.asarray(ports["rgb"].Eval(context).data) if "rgb" in ports else None
+        clouds.append(depth_to_points(depth, K.focal_x(), K.focal_y(), K.center_x(), K.center_y(), X_WC,
+                                      depth_min, depth_max, rgb))
+    return clouds
+
+
 def _to_cloud(points: np.ndarray) -> PointCloud:
     pc = PointCloud(len(points))
     if len(points):
@@ -83,19 +117,8 @@ class PointCloudPerception(LeafSystem):
         from h2a_drake.planning.distance_field import RobotSpheres, batch_kinematics
 
         self._params = params
-        self._cams = []
-        for name in params.camera_names:
-            ports = {
-                "depth": self.DeclareAbstractInputPort(f"{name}.depth_image", AbstractValue.Make(ImageDepth32F())),
-                "X_WC": self.DeclareAbstractInputPort(f"{name}.X_WC", AbstractValue.Make(RigidTransform())),
-                "K": self.DeclareAbstractInputPort(f"{name}.intrinsics", AbstractValue.Make(CameraInfo(2, 2, np.pi / 2))),
-            }
-            if params.use_rgb:
-                ports["rgb"] = self.DeclareAbstractInputPort(f"{name}.rgb_image", AbstractValue.Make(ImageRgba8U()))
-            if params.privileged_labels is not None:
-                ports["label"] = self.DeclareAbstractInputPort(f"sim.{name}.label_image",
-                                                               AbstractValue.Make(ImageLabel16I()))
-            self._cams.append(ports)
+        self._cams = declare_camera_inputs(self, params.camera_names, rgb=params.use_rgb,
+                                           labels=params.privileged_labels is not None)
         from h2a_drake.robots.kinds import robot_dof
 
         self._dof = robot_dof(params.robot)
@@ -125,17 +148,11 @@ class PointCloudPerception(LeafSystem):
 
     def _UpdatePerception(self, context, state) -> EventStatus:
         p = self._params
-        clouds, labels = [], []
+        clouds = camera_clouds(self._cams, context, p.algorithm.depth_min, p.algorithm.depth_max)
+        labels = []
         for ports in self._cams:
-            depth = np.asarray(ports["depth"].Eval(context).data)[..., 0]
-            K = ports["K"].Eval(context)
-            X_WC = ports["X_WC"].Eval(context).GetAsMatrix4()
-            rgb = np.asarray(ports["rgb"].Eval(context).data) if "rgb" in ports else None
-            pts, cols = depth_to_points(depth, K.focal_x(), K.focal_y(), K.center_x(), K.center_y(), X_WC,
-                                        p.algorithm.depth_min, p.algorithm.depth_max, rgb)
-            clouds.append((pts, cols))
             if "label" in ports:
-                d = np.asarray(depth, float)
+                d = np.asarray(ports["depth"].Eval(context).data, float)[..., 0]
                 valid = np.isfinite(d) & (d > p.algorithm.depth_min) & (d < p.algorithm.depth_max)
                 labels.append(np.asarray(ports["label"].Eval(context).data)[..., 0][valid])
         q = np.asarray(self._state.Eval(context))[:self._dof]

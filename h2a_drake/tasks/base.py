@@ -168,6 +168,11 @@ class Task(abc.ABC):
         """Whether the tool is released after each object–object phase (default: yes)."""
         return {}
 
+    def second_look(self) -> tuple[str, ...]:
+        """Object–object phases whose held tool is looked at once more near the target, besides the look
+        before the phase (:class:`~h2a_drake.systems.in_hand_correction.InHandCorrection`; default: none)."""
+        return ()
+
     def opening_clearance(self, scenario: Scenario) -> dict[str, float]:
         """Agent–object phase name → how far (m) the hand must keep clear above the tool's opening, for a
         tool whose contents must leave it (default: none). The grasp term of S enforces it."""

@@ -116,6 +116,11 @@ class HangMugTree(Task):
     tool = "mug"
     target = "tree"
 
+    def second_look(self) -> tuple[str, ...]:
+        """The hang: the mug keeps turning in the pinch on its way (another 5° over the hang's 5 s after the
+        look before it, OOD seed 101), and the handle's last centimetres onto the branch must be right."""
+        return ("hang",)
+
     def apertures(self, scenario: Scenario) -> dict[str, Aperture]:
         """The hang ends with a branch through the handle: the hole between the half ring and the mug's body,
         from the catalogue model that perception fits (a slab one voxel thicker than the ring's tube, so

@@ -87,8 +87,11 @@ def test_steering_composes_and_requests_phases(method):
     ctx = _run_steering(dut, sampler, sctx, table, clouds)
     summary = dut.GetOutputPort("composition").Eval(ctx)
     # One attempt of 4 particles x (20 steps + x_0); an infeasible composition is composed twice more
-    # (ComposeParams.restarts: this tiny 4-particle problem never reaches the feasibility threshold).
-    assert summary["method"] == method and summary["num_assemblies"] == 4 * 21 * (1 if summary["feasible"] else 3)
+    # (ComposeParams.restarts: this tiny 4-particle problem never reaches the feasibility threshold), unless
+    # the restarts' time budget stops them (a loaded machine: an attempt then takes over half the budget).
+    attempts = summary["attempts"]
+    assert summary["method"] == method and summary["num_assemblies"] == 4 * 21 * attempts
+    assert attempts == 1 if summary["feasible"] else (attempts == 3 or summary["restarts_stopped_for_time"])
     assert set(summary["score_terms"]) >= {"ik", "collision", "joint_limit", "connection", "total"}
     names = [r.name for r in dut.GetOutputPort("plan_request").Eval(ctx)]
     assert names == ["reach_container", "grasp_container", "lift_container", "carry_container", "pour"]

@@ -1,0 +1,176 @@
+"""Where a held object sits in the hand, measured again before it is used (closed-loop in-hand pose).
+
+The plan assumes the grasp it commanded: the tool rides in the TCP frame E exactly as the grasp waypoint put
+it. A two-finger pinch does not hold that to the millimetre: HangMugTree's mug turned 5–8° (up to 1.2 cm at
+the TCP) in the Panda's pinch between closing and the end of the carry, and a hang planned by the commanded
+grasp then met the branch ~1 cm off. Here the cameras look at the held object once more and the rest of the
+plan is re-aimed by what they see.
+
+- :func:`estimate_held_pose`: the object's catalogue model, posed where the plan expects it (the perceived
+  pose at the start, carried by the hand from the grasp waypoint to now), registered by point-to-plane ICP
+  (open3d, Tukey-robust) against the cameras' cloud around it, after the robot's own points are filtered out;
+- :func:`hand_displacement`: the measured pose against the expected one as the object's displacement in E,
+  ``Δ_E = X_WE⁻¹ · X_WO_measured · X_WO_expected⁻¹ · X_WE`` (so ``X_EO_measured = Δ_E · X_EO_planned``);
+- :func:`retarget`: the TCP poses that put the object where the plan put it, ``X_WE'(h) = X_WE(h) · Δ_E⁻¹``
+  (``X_WE(h) · X_EO_planned = X_WE'(h) · X_EO_measured``).
+
+numpy/open3d only; the LeafSystem is :class:`h2a_drake.systems.in_hand_correction.InHandCorrection`.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+
+from h2a_drake.errors import H2AError
+
+
+@dc.dataclass
+class InHandParams:
+    voxel: float = 0.004  # m, the observed cloud's grid
+    #: Observed points farther than this from the expected model's surface are not the object (m).
+    crop_distance: float = 0.03
+    #: ICP correspondence distances, coarse to fine (m).
+    icp_distances: tuple[float, ...] = (0.02, 0.01, 0.006)
+    icp_iterations: int = 30
+    tukey_k: float = 0.005  # m, the robust kernel's scale
+    #: Robot points: within this of the robot's spheres (at the measured configuration) they are dropped (m).
+    self_filter_margin: float = 0.003
+    #: The estimate is trusted only with at least this many observed points and this share of them within
+    #: ``inlier_distance`` of the registered model, and a displacement no larger than the bounds below.
+    min_points: int = 60
+    inlier_distance: float = 0.004
+    min_inlier_fraction: float = 0.6
+    max_translation: float = 0.04  # m
+    max_rotation_deg: float = 25.0
+
+
+@dc.dataclass
+class HeldPoseEstimate:
+    ok: bool
+    reason: str
+    X_WO: np.ndarray  # (4,4) measured (the expected pose where not ok)
+    X_WO_expected: np.ndarray  # (4,4)
+    num_points: int
+    inlier_fraction: float
+    rms: float  # m, of the inliers
+
+    @property
+    def correction(self) -> tuple[float, float]:
+        """(translation m, rotation deg) of the measured pose against the expected one, in W."""
+        D = self.X_WO @ np.linalg.inv(self.X_WO_expected)
+        return float(np.linalg.norm(self.X_WO[:3, 3] - self.X_WO_expected[:3, 3])), rotation_deg(D[:3, :3])
+
+    def to_json(self) -> dict:
+        dp, dr = self.correction
+        return {"ok": self.ok, "reason": self.reason, "num_points": self.num_points,
+                "inlier_fraction": round(self.inlier_fraction, 3), "rms_mm": round(1e3 * self.rms, 2),
+                "correction_cm": round(100 * dp, 2), "correction_deg": round(dr, 2)}
+
+
+def rotation_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def expected_pose(X_WO_seen: np.ndarray, X_WE_grasp: np.ndarray, X_WE_now: np.ndarray) -> np.ndarray:
+    """Where the plan expects the object now: perceived at ``X_WO_seen`` when the hand closed at
+    ``X_WE_grasp``, carried rigidly by the hand to ``X_WE_now``."""
+    return np.asarray(X_WE_now) @ np.linalg.inv(X_WE_grasp) @ np.asarray(X_WO_seen)
+
+
+def without_twist(X_WO: np.ndarray, X_WO_expected: np.ndarray, axis_O) -> np.ndarray:
+    """``X_WO`` with its turn about the object's symmetry axis ``axis_O`` (unit, through the origin of O),
+    relative to ``X_WO_expected``, taken out (swing–twist decomposition): nothing observes it."""
+    a = np.asarray(axis_O, float)
+    a = a / np.linalg.norm(a)
+    X_rel = np.linalg.inv(X_WO_expected) @ X_WO  # the displacement in O
+    R = X_rel[:3, :3]
+    b = R @ a  # where the axis went: the swing takes a onto b by the shortest turn
+    v, c = np.cross(a, b), float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        swing = np.eye(3)
+    else:
+        K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+        swing = np.eye(3) + K + K @ K / (1.0 + c)
+    out = X_rel.copy()
+    out[:3, :3] = swing
+    return np.asarray(X_WO_expected) @ out
+
+
+def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_expected: np.ndarray,
+                       robot_spheres: tuple[np.ndarray, np.ndarray] | None = None,
+                       params: InHandParams | None = None, symmetry_axis_O=None) -> HeldPoseEstimate:
+    """Registers the object's model (``model_points_O``, its surface in its frame O) to the observed cloud
+    ``points_W`` near ``X_WO_expected``; see the module docstring. ``robot_spheres`` (centres (S,3), radii
+    (S,)) at the measured configuration: observed points inside them (plus the margin) are dropped first.
+    ``symmetry_axis_O``: the axis of a rotationally symmetric object (a cup), about which the registration's
+    turn is arbitrary and is taken out (:func:`without_twist`); the measured displacement keeps the rest."""
+    import open3d as o3d
+
+    from h2a_drake.planning.perception import self_filter, voxel_downsample
+
+    p = params or InHandParams()
+    X_exp = np.asarray(X_WO_expected, float)
+    M = np.asarray(model_points_O, float).reshape(-1, 3)
+    P = np.asarray(points_W, float).reshape(-1, 3)
+    if not np.all(np.isfinite(X_exp)) or len(M) < 3:
+        raise H2AError("estimate_held_pose: needs a finite expected pose and a model of 3 or more points")
+
+    def failed(reason: str, n: int = 0) -> HeldPoseEstimate:
+        return HeldPoseEstimate(False, reason, X_exp.copy(), X_exp.copy(), n, 0.0, float("nan"))
+
+    P = P[np.all(np.isfinite(P), axis=1)]
+    # Only the neighbourhood of the expected object (its model's bounding sphere, grown by the crop distance).
+    centre = X_exp[:3, :3] @ M.mean(axis=0) + X_exp[:3, 3]
+    radius = np.linalg.norm(M - M.mean(axis=0), axis=1).max() + p.crop_distance
+    P = P[np.linalg.norm(P - centre, axis=1) <= radius]
+    P, _ = voxel_downsample(P, p.voxel)
+    if robot_spheres is not None and len(P):
+        P = P[self_filter(P, robot_spheres[0], robot_spheres[1], p.self_filter_margin)]
+    from scipy.spatial import cKDTree
+
+    model_W = M @ X_exp[:3, :3].T + X_exp[:3, 3]
+    d, _ = cKDTree(model_W).query(P) if len(P) else (np.zeros(0), None)
+    P = P[d <= p.crop_distance]
+    if len(P) < p.min_points:
+        return failed(f"{len(P)} observed points near the held object (need {p.min_points})", len(P))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(M))
+    target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.01, max_nn=30))
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    reg = o3d.pipelines.registration
+    T = np.linalg.inv(X_exp)  # W -> O
+    for dist in p.icp_distances:
+        r = reg.registration_icp(source, target, dist, T,
+                                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=p.tukey_k)),
+                                 reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations))
+        T = np.asarray(r.transformation)
+    X_WO = np.linalg.inv(T)
+    if symmetry_axis_O is not None:
+        X_WO = without_twist(X_WO, X_exp, symmetry_axis_O)
+        T = np.linalg.inv(X_WO)
+    d, _ = cKDTree(M).query(P @ T[:3, :3].T + T[:3, 3])
+    inl = d <= p.inlier_distance
+    frac = float(inl.mean())
+    rms = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else float("nan")
+    est = HeldPoseEstimate(True, "ok", X_WO, X_exp.copy(), len(P), frac, rms)
+    dp, dr = est.correction
+    if frac < p.min_inlier_fraction:
+        est.ok, est.reason = False, f"only {100 * frac:.0f} % of {len(P)} points fit the model within " \
+                                    f"{1e3 * p.inlier_distance:.0f} mm"
+    elif dp > p.max_translation or dr > p.max_rotation_deg:
+        est.ok, est.reason = False, f"implausible correction {100 * dp:.1f} cm / {dr:.1f} deg"
+    if not est.ok:
+        est.X_WO = X_exp.copy()
+    return est
+
+
+def hand_displacement(X_WE_now: np.ndarray, X_WO_measured: np.ndarray, X_WO_expected: np.ndarray) -> np.ndarray:
+    """Δ_E (4,4): the object's displacement in the hand, expressed in E (module docstring)."""
+    X_WE = np.asarray(X_WE_now, float)
+    return np.linalg.inv(X_WE) @ np.asarray(X_WO_measured) @ np.linalg.inv(X_WO_expected) @ X_WE
+
+
+def retarget(X_WE: np.ndarray, delta_E: np.ndarray) -> np.ndarray:
+    """(…,4,4) TCP poses that put the displaced object where ``X_WE`` put the planned one."""
+    return np.asarray(X_WE, float) @ np.linalg.inv(delta_E)
