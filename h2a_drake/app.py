@@ -171,7 +171,7 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
     corrector = builder.AddNamedSystem("in_hand_correction", InHandCorrection(InHandCorrectionParams(
         enabled=config.in_hand_correction, camera_names=cams,
         objects=[(o.name, o.model) for o in scenario.objects if not o.fixed], planner=kto_params,
-        second_look=task.second_look(), anchors=anchors,
+        looks=task.in_hand_looks(), second_look=task.second_look(), anchors=anchors,
         **({} if kind == "panda" else {"finger_width": scenario.robot.hand_open_width}))))
     builder.Connect(kto.GetOutputPort("plan"), corrector.GetInputPort("plan"))
     for name in ("plan_request", "plan_alternatives"):

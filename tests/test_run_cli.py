@@ -114,9 +114,8 @@ def test_demo_runs_the_whole_diagram_and_writes_a_replay(tmp_path, capsys):
     # it planned every phase and executed them (a failure would name its stage; never a bare "failed")
     assert result["num_assemblies"] == 64 * 21 and result["sim_time_s"] > 5.0
     assert result["success"] or result["failure_reason"]["stage"] == "execution"
-    # The container (a cup) was looked at once, held before the pour, and the report says what came of it.
-    (look,) = result["in_hand_corrections"]
-    assert look["tool"] == "container" and look["reason"]
+    # PourInBowl names no in-hand look (Task.in_hand_looks): the plan executes as planned.
+    assert result["in_hand_corrections"] == []
     assert html.stat().st_size > 100_000 and "<html" in html.read_text()[:2000].lower()
 
 

@@ -30,11 +30,12 @@ from h2a_drake.errors import H2AError
 class InHandParams:
     voxel: float = 0.004  # m, the observed cloud's grid
     #: Observed points farther than this from the expected model's surface are not the object (m).
-    crop_distance: float = 0.03
-    #: ICP correspondence distances, coarse to fine (m).
-    icp_distances: tuple[float, ...] = (0.02, 0.01, 0.006)
+    crop_distance: float = 0.04
+    #: ICP correspondence distances, coarse to fine (m): the wide bowl turns up to ~20° in its rim pinch,
+    #: its far rim 3–5 cm.
+    icp_distances: tuple[float, ...] = (0.04, 0.02, 0.01, 0.006)
     icp_iterations: int = 30
-    tukey_k: float = 0.005  # m, the robust kernel's scale
+    tukey_k: float = 0.005  # m, the robust kernel's scale at the finest stage (half the distance at coarser ones)
     #: Robot points: within this of the robot's spheres (at the measured configuration) they are dropped (m).
     self_filter_margin: float = 0.003
     #: The estimate is trusted only with at least this many observed points and this share of them within
@@ -42,8 +43,8 @@ class InHandParams:
     min_points: int = 60
     inlier_distance: float = 0.004
     min_inlier_fraction: float = 0.6
-    max_translation: float = 0.04  # m
-    max_rotation_deg: float = 25.0
+    max_translation: float = 0.06  # m
+    max_rotation_deg: float = 30.0
 
 
 @dc.dataclass
@@ -142,7 +143,7 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
     T = np.linalg.inv(X_exp)  # W -> O
     for dist in p.icp_distances:
         r = reg.registration_icp(source, target, dist, T,
-                                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=p.tukey_k)),
+                                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max(p.tukey_k, 0.5 * dist))),
                                  reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations))
         T = np.asarray(r.transformation)
     X_WO = np.linalg.inv(T)

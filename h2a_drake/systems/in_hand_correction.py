@@ -1,7 +1,8 @@
 """The ``InHandCorrection`` system: looks at a held tool again before it is used, and re-aims the rest of the plan.
 
 Between the trajectory optimiser and the Executor. Its ``plan`` is the optimiser's plan with a short
-``observe_<tool>`` hold inserted before every object–object segment (the hand still, the tool in view).
+``observe_<tool>`` hold inserted before every object–object segment the task names
+(:meth:`~h2a_drake.tasks.base.Task.in_hand_looks`; the hand still, the tool in view).
 During that hold the trial's loop forces its event (as the planning stages are forced at the start); the
 event then
 
@@ -81,6 +82,9 @@ class InHandCorrectionParams:
     #: A displacement below both of these leaves the plan as it is (m, deg).
     min_translation: float = 0.001
     min_rotation_deg: float = 0.5
+    #: The object–object segments (request names) whose held tool is looked at before them (the task's
+    #: :meth:`~h2a_drake.tasks.base.Task.in_hand_looks`).
+    looks: tuple[str, ...] = ()
     #: Segments (request names) looked at once more where the TCP is ``second_look_distance`` from where the
     #: segment ends: the tool keeps turning in a pinch as it goes (HangMugTree's mug another 5° over the
     #: hang's 5 s), and the last centimetres onto the target are what must be right.
@@ -103,6 +107,8 @@ class InHandCorrectionParams:
     finger_width: float | None = None
     depth_min: float = 0.1
     depth_max: float = 3.0
+    #: Observed points up to this high above perception's table plane are the table's, not the tool's (m).
+    table_clearance: float = 0.01
 
 
 @dc.dataclass
@@ -115,19 +121,20 @@ class _State:
     held: dict = dc.field(default_factory=dict)
 
 
-def observe_segments(requests) -> list:
+def observe_segments(requests, looks: tuple[str, ...]) -> list:
     """The requests an observation precedes: object–object segments (they carry a tool and keep the robot
-    itself off their target)."""
-    return [r for r in requests if r.attached and r.robot_exclude is not None and r.kind == "interaction"]
+    itself off their target) named in ``looks`` (or the part of one after its second look)."""
+    return [r for r in requests if r.attached and r.robot_exclude is not None and r.kind == "interaction"
+            and r.name.removesuffix(FINAL_SUFFIX) in looks]
 
 
-def with_holds(plan: PlanResult, requests, dwell_s: float) -> PlanResult:
+def with_holds(plan: PlanResult, requests, dwell_s: float, looks: tuple[str, ...]) -> PlanResult:
     """``plan`` with an ``observe_<tool>`` hold of ``dwell_s`` before the first phase of every object–object
-    segment of ``requests`` that has none yet (a failed plan is returned as it is)."""
+    segment of ``requests`` named in ``looks`` that has none yet (a failed plan is returned as it is)."""
     if not plan.success or dwell_s <= 0:
         return plan
     phases = list(plan.phases)
-    for r in observe_segments(requests):
+    for r in observe_segments(requests, looks):
         names = [p.name for p in phases]
         i = next((k for k, n in enumerate(names) if n in (r.name, f"{r.name}.approach")), None)
         if i is None or i == 0 or names[i - 1].startswith(OBSERVE_PREFIX):
@@ -197,7 +204,7 @@ class InHandCorrection(LeafSystem):
         plan = self._plan.Eval(context)
         if not self._params.enabled:
             return plan
-        return with_holds(plan, self._requests(context, plan), self._params.dwell_s)
+        return with_holds(plan, self._requests(context, plan), self._params.dwell_s, self._params.looks)
 
     def _CalcPlan(self, context, output):
         output.set_value(self._current(context))
@@ -281,6 +288,11 @@ class InHandCorrection(LeafSystem):
         X_WE_now = self._kin.tcp_pose(q_now[None])[0]
         X_exp = X_WE_now @ X_EO
         points = np.vstack([c[0] for c in camera_clouds(self._cams, context, p.depth_min, p.depth_max)])
+        table = self._perception.Eval(context).table
+        if table is not None:  # a tool held low (a bowl carried onto a plate) has the table within reach
+            from h2a_drake.planning.perception import above_table
+
+            points = points[above_table(points, table, p.table_clearance)]
         spheres = (self._spheres.centres(self._kin.link_poses(q_now[None]))[0], self._spheres.r)
         est = estimate_held_pose(points, self._models[tool], X_exp, spheres, p.estimate,
                                  symmetry_axis_O=self._axes.get(tool))
@@ -342,7 +354,7 @@ class InHandCorrection(LeafSystem):
             return {**report, "reason": f"the re-aimed plan failed: {rest.reason}"}, None
         requests = list(requests[:seg]) + aimed + list(requests[end:])
         spliced = with_holds(dc.replace(plan, phases=list(plan.phases[:i + 1]) + list(rest.phases)), requests,
-                             p.dwell_s)
+                             p.dwell_s, p.looks)
         held[tool] = (delta_E @ X_EO, P_E)
         return {**report, "corrected": True, "reason": "ok"}, dc.replace(s, plan=spliced, requests=requests, held=held)
 

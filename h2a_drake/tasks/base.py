@@ -168,6 +168,13 @@ class Task(abc.ABC):
         """Whether the tool is released after each object–object phase (default: yes)."""
         return {}
 
+    def in_hand_looks(self) -> tuple[str, ...]:
+        """Object–object phases before which the held tool is looked at again and the rest of the plan
+        re-aimed by where it sits in the hand (:class:`~h2a_drake.systems.in_hand_correction.InHandCorrection`;
+        default: none, the plan executes as planned). A task names those whose tool perception measures well
+        in the hand and whose target needs it."""
+        return ()
+
     def second_look(self) -> tuple[str, ...]:
         """Object–object phases whose held tool is looked at once more near the target, besides the look
         before the phase (:class:`~h2a_drake.systems.in_hand_correction.InHandCorrection`; default: none)."""

@@ -116,6 +116,11 @@ class HangMugTree(Task):
     tool = "mug"
     target = "tree"
 
+    def in_hand_looks(self) -> tuple[str, ...]:
+        """The hang: the mug turns 5–10° in the two-finger pinch between closing and the end of the carry, and
+        the handle's hole leaves ~7 mm of play about a branch; the mug's registration is good to ~1 mm."""
+        return ("hang",)
+
     def second_look(self) -> tuple[str, ...]:
         """The hang: the mug keeps turning in the pinch on its way (another 5° over the hang's 5 s after the
         look before it, OOD seed 101), and the handle's last centimetres onto the branch must be right."""

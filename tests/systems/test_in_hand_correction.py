@@ -119,14 +119,15 @@ def _same(a, b) -> bool:
                                     for x, y in zip(a, b))
 
 
-PARAMS = InHandCorrectionParams(objects=[("mug", "mug")])
+PARAMS = InHandCorrectionParams(objects=[("mug", "mug")], looks=("hang",))
 
 
 def test_a_hold_comes_before_the_segment_and_nothing_else_changes(setup):
-    dut = InHandCorrection(dc.replace(PARAMS, enabled=False))
-    context = _context(dut, setup["inputs"])
-    assert _same(dut.GetOutputPort("plan").Eval(context).phases, setup["plan"].phases)
-    assert dut.observation_times(context, 0.08) == []
+    for off in (dc.replace(PARAMS, enabled=False), dc.replace(PARAMS, looks=())):  # off, or no look named
+        dut = InHandCorrection(off)
+        context = _context(dut, setup["inputs"])
+        assert _same(dut.GetOutputPort("plan").Eval(context).phases, setup["plan"].phases)
+        assert dut.observation_times(context, 0.08) == []
     dut = InHandCorrection(PARAMS)
     context = _context(dut, setup["inputs"])
     plan = dut.GetOutputPort("plan").Eval(context)
