@@ -3,10 +3,10 @@ InHandCorrection → Executor → station, and :func:`run_trial`, which runs it 
 
 The slow stages run once per plan in forced unrestricted updates, in pipeline order, at the start of the
 trial; then the simulator advances while the Executor streams the plan to the station. In the hold before
-each object–object segment the InHandCorrection's event is forced too (:func:`execute_with_corrections`): it
-measures the held tool with the cameras and re-aims the rest of the plan by where the tool sits in the hand. The app's systems
-read only the station's non-``sim.`` ports; the ``sim.`` ports are used after the trial by the task's
-success predicate.
+each object–object segment the task names, the InHandCorrection's event is forced too
+(:func:`execute_with_corrections`): it measures the held tool with the cameras and re-aims the rest of the
+plan by where the tool sits in the hand. The app's systems read only the station's non-``sim.`` ports; the
+``sim.`` ports are used after the trial by the task's success predicate.
 """
 
 from __future__ import annotations
@@ -166,8 +166,8 @@ def MakeAppDiagram(station, scenario: Scenario, config: AppConfig, phases, prior
 
     from h2a_drake.systems.in_hand_correction import InHandCorrection, InHandCorrectionParams
 
+    # The looks the task names; a segment with an aperture (the hang's handle) keeps its hole where planned.
     anchors = {name: a.center for name, a in task.apertures(scenario).items() if a is not None}
-
     corrector = builder.AddNamedSystem("in_hand_correction", InHandCorrection(InHandCorrectionParams(
         enabled=config.in_hand_correction, camera_names=cams,
         objects=[(o.name, o.model) for o in scenario.objects if not o.fixed], planner=kto_params,

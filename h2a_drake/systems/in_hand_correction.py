@@ -331,9 +331,9 @@ class InHandCorrection(LeafSystem):
             tight = np.zeros(len(Q), bool)
             if r is requests[seg]:
                 tight[max(r.robot_check_until if r.robot_check_until is not None else len(Q) // 2, 0):] = True
-            loose = ~tight
-            if np.any(miss_m[tight] > p.ik_tolerance_m) or np.any(miss_deg[tight] > p.ik_tolerance_deg) or \
-                    np.any(miss_m[loose] > p.approach_tolerance_m) or np.any(miss_deg[loose] > p.approach_tolerance_deg):
+            missed = np.where(tight, miss_m > p.ik_tolerance_m, miss_m > p.approach_tolerance_m) | \
+                np.where(tight, miss_deg > p.ik_tolerance_deg, miss_deg > p.approach_tolerance_deg)
+            if missed.any():
                 return {**report, "reason": f"IK misses a re-aimed waypoint of {r.name} by {1e3 * miss_m.max():.1f} "
                                             f"mm / {miss_deg.max():.1f} deg"}, None
             aimed.append(dc.replace(r, waypoints=Q, fallback=None))
