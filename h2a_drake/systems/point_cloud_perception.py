@@ -138,9 +138,13 @@ class PointCloudPerception(LeafSystem):
         empty = PerceptionResult(np.zeros((0, 3)), None, {}, np.zeros((0, 3)))
         self._index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self.DeclareStateOutputPort("perception", self._index)
-        self.DeclareAbstractOutputPort("scene_cloud", lambda: AbstractValue.Make(PointCloud()), self._CalcScene)
-        self.DeclareAbstractOutputPort("object_clouds", lambda: AbstractValue.Make({}), self._CalcObjects)
-        self.DeclareAbstractOutputPort("object_poses", lambda: AbstractValue.Make({}), self._CalcPoses)
+        only_state = {self.abstract_state_ticket(self._index)}  # computed again only when the event has run
+        self.DeclareAbstractOutputPort("scene_cloud", lambda: AbstractValue.Make(PointCloud()), self._CalcScene,
+                                       prerequisites_of_calc=only_state)
+        self.DeclareAbstractOutputPort("object_clouds", lambda: AbstractValue.Make({}), self._CalcObjects,
+                                       prerequisites_of_calc=only_state)
+        self.DeclareAbstractOutputPort("object_poses", lambda: AbstractValue.Make({}), self._CalcPoses,
+                                       prerequisites_of_calc=only_state)
         self.DeclareForcedUnrestrictedUpdateEvent(self._UpdatePerception)
 
     def _result(self, context) -> PerceptionResult:

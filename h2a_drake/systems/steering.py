@@ -122,16 +122,22 @@ class Steering(LeafSystem):
         empty = SteeringOutput(False, None, [], {}, {"ready": False})
         self._index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self.DeclareStateOutputPort("steering", self._index)
+        # Every output is read from the state the event writes: computed again only when it changes (with the
+        # default prerequisites, time included, the plan downstream was rebuilt at every control step).
+        only_state = {self.abstract_state_ticket(self._index)}
         self.DeclareAbstractOutputPort("composition", lambda: AbstractValue.Make({}),
-                                       lambda c, o: o.set_value(self._out(c).summary))
+                                       lambda c, o: o.set_value(self._out(c).summary), prerequisites_of_calc=only_state)
         self.DeclareAbstractOutputPort("plan_request", lambda: AbstractValue.Make([]),
-                                       lambda c, o: o.set_value(self._out(c).requests))
+                                       lambda c, o: o.set_value(self._out(c).requests), prerequisites_of_calc=only_state)
         self.DeclareAbstractOutputPort("plan_alternatives", lambda: AbstractValue.Make([]),
-                                       lambda c, o: o.set_value(self._out(c).alternatives))
+                                       lambda c, o: o.set_value(self._out(c).alternatives),
+                                       prerequisites_of_calc=only_state)
         self.DeclareAbstractOutputPort("planning_object_clouds", lambda: AbstractValue.Make({}),
-                                       lambda c, o: o.set_value(self._out(c).planning_clouds))
+                                       lambda c, o: o.set_value(self._out(c).planning_clouds),
+                                       prerequisites_of_calc=only_state)
         self.DeclareAbstractOutputPort("planning_scene_cloud", lambda: AbstractValue.Make(PointCloud()),
-                                       lambda c, o: o.set_value(_to_cloud(self._out(c).planning_scene)))
+                                       lambda c, o: o.set_value(_to_cloud(self._out(c).planning_scene)),
+                                       prerequisites_of_calc=only_state)
         self.DeclareForcedUnrestrictedUpdateEvent(self._Compose)
 
     def _out(self, context) -> SteeringOutput:
