@@ -1,5 +1,6 @@
 """`h2a run` / `h2a eval` bad input, and the evaluation report."""
 
+import argparse
 import json
 import shutil
 
@@ -161,6 +162,20 @@ def test_eval_keeps_finished_trials_and_resumes(tmp_path, monkeypatch):
     calls.clear()
     assert main(args) == 0  # without --resume every trial runs again
     assert len(calls) == 3
+
+
+def test_open_loop_reaches_every_trial(tmp_path, monkeypatch):
+    import h2a_drake.commands.run as run_cmd
+
+    jobs = []
+    fake = _fake_trial([])
+    monkeypatch.setattr(run_cmd, "_eval_one", lambda job: (jobs.append(job), fake(job))[1])
+    args = ["eval", "--scenarios", POUR, "--names", "S1", "--seeds", "0-1", "--methods", "rejection", "--jobs", "1"]
+    assert main(args + ["--out", str(tmp_path / "closed")]) == 0
+    assert main(args + ["--out", str(tmp_path / "open"), "--open-loop"]) == 0
+    assert [j[6] for j in jobs] == [True, True, False, False]  # the job's in-hand correction flag
+    assert run_cmd._config(argparse.Namespace(particles=8, priors=None, open_loop=True), "steering") \
+        .in_hand_correction is False
 
 
 def test_an_unexpected_trial_error_is_recorded_not_raised(monkeypatch):

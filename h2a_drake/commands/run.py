@@ -22,8 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mcap", type=Path, metavar="OUT", help="record an MCAP run log (foxglove schemas)")
     p.add_argument("--html", type=Path, metavar="OUT", help="write the Meshcat replay as HTML")
     p.add_argument("--meshcat", action="store_true", help="serve Meshcat while running")
-    p.add_argument("--open-loop", action="store_true",
-                   help="execute the plan as planned: no look at the held tool before it is used (no in-hand correction)")
+    _add_open_loop(p)
     p.set_defaults(func=_run_run)
 
     p = subparsers.add_parser("eval", help="trials over scenarios, variants, seeds and methods; Tab. 1 and throughput")
@@ -40,9 +39,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "127.0.0.1 for this run); needs pip install .[ray]")
     p.add_argument("--resume", action="store_true",
                    help="keep the trials already in DIR/trials.partial.jsonl (an interrupted eval) and run the rest")
+    _add_open_loop(p)
+    p.set_defaults(func=_run_eval)
+
+
+def _add_open_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument("--open-loop", action="store_true",
                    help="execute the plan as planned: no look at the held tool before it is used (no in-hand correction)")
-    p.set_defaults(func=_run_eval)
 
 
 def _config(args, method: str):

@@ -168,6 +168,19 @@ class RobotSpheres:
         return (X[..., :3, :3] @ self.p_L[:, :, None])[..., 0] + X[..., :3, 3]  # matmul: ~10x einsum
 
 
+def self_filter_model(robot: str = "panda", X_WBase=None,
+                      finger_width: float | None = None) -> tuple[BatchedKinematics, RobotSpheres]:
+    """The robot alone (a planning world without a cloud, its fingers ``finger_width`` apart; None: the
+    planning default): its kinematics and the spheres of every link (none skipped), what a self-filter of
+    the cameras' cloud needs at a measured configuration (``spheres.centres(kin.link_poses(q[None]))[0]``)."""
+    from h2a_drake.planning.collision_world import CollisionWorldParams, build_collision_world
+
+    wp = CollisionWorldParams() if finger_width is None else CollisionWorldParams(finger_width=finger_width)
+    world = build_collision_world(None, wp, X_WBase=X_WBase, robot=robot)
+    kin = batch_kinematics(world)
+    return kin, RobotSpheres.from_world(world, kin, skip_links=())
+
+
 def box_spheres(X_BG, half: np.ndarray, cell_half: float) -> list[tuple[np.ndarray, float]]:
     """Spheres (centre in the body frame B, radius) covering a box (pose X_BG, half extents ``half``).
 

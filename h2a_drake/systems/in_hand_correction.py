@@ -151,8 +151,7 @@ class InHandCorrection(LeafSystem):
 
     def __init__(self, params: InHandCorrectionParams | None = None):
         super().__init__()
-        from h2a_drake.planning.collision_world import CollisionWorldParams, build_collision_world
-        from h2a_drake.planning.distance_field import RobotSpheres, batch_kinematics
+        from h2a_drake.planning.distance_field import self_filter_model
         from h2a_drake.robots.kinds import robot_dof
         from h2a_drake.systems.point_cloud_perception import declare_camera_inputs
 
@@ -181,16 +180,11 @@ class InHandCorrection(LeafSystem):
                                        prerequisites_of_calc={self.abstract_state_ticket(self._index)})
         self.DeclareForcedUnrestrictedUpdateEvent(self._Correct)
         if p.enabled:
-            wp = CollisionWorldParams() if p.finger_width is None else CollisionWorldParams(finger_width=p.finger_width)
-            world = build_collision_world(None, wp, X_WBase=kto.X_WBase(), robot=kto.robot)
-            self._kin = batch_kinematics(world)
-            self._spheres = RobotSpheres.from_world(world, self._kin, skip_links=())
-            from h2a_drake.assets.objects import sample_points
+            from h2a_drake.assets.objects import sample_points, symmetry_axis
 
+            self._kin, self._spheres = self_filter_model(kto.robot, kto.X_WBase(), p.finger_width)
             # The tools' catalogue surfaces, in their frames (as perception's model points).
             self._models = {name: sample_points(model, p.model_points, seed=0) for name, model in p.objects}
-            from h2a_drake.assets.objects import symmetry_axis
-
             self._axes = {name: symmetry_axis(model) for name, model in p.objects}
 
     # -- ports ------------------------------------------------------------------------------------------
@@ -223,7 +217,7 @@ class InHandCorrection(LeafSystem):
 
         if not self._params.enabled:
             return []
-        plan = self._current(context)
+        plan = self.GetOutputPort("plan").Eval(context)  # cached: the same until the plan or the state changes
         if not plan.success:
             return []
         t, out = 0.0, []

@@ -113,8 +113,7 @@ class PointCloudPerception(LeafSystem):
 
     def __init__(self, params: PointCloudPerceptionParams):
         super().__init__()
-        from h2a_drake.planning.collision_world import build_collision_world
-        from h2a_drake.planning.distance_field import RobotSpheres, batch_kinematics
+        from h2a_drake.planning.distance_field import self_filter_model
 
         self._params = params
         self._cams = declare_camera_inputs(self, params.camera_names, rgb=params.use_rgb,
@@ -125,16 +124,7 @@ class PointCloudPerception(LeafSystem):
         self._state = self.DeclareVectorInputPort("arm.state_estimated", 2 * self._dof)
         self._models = [ObjectModel.from_catalogue(n, m, params.algorithm.model_points) for n, m in params.objects]
         # The robot's spheres for the self-filter (a robot-only planning world, built once).
-        if params.robot == "panda" and params.X_WBase is None and params.finger_width is None:
-            world = build_collision_world(None)
-        else:
-            from h2a_drake.planning.collision_world import CollisionWorldParams
-
-            wp = CollisionWorldParams() if params.finger_width is None else CollisionWorldParams(
-                finger_width=params.finger_width)
-            world = build_collision_world(None, wp, X_WBase=params.X_WBase, robot=params.robot)
-        self._kin = batch_kinematics(world)
-        self._spheres = RobotSpheres.from_world(world, self._kin, skip_links=())
+        self._kin, self._spheres = self_filter_model(params.robot, params.X_WBase, params.finger_width)
         empty = PerceptionResult(np.zeros((0, 3)), None, {}, np.zeros((0, 3)))
         self._index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self.DeclareStateOutputPort("perception", self._index)
