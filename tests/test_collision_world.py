@@ -61,6 +61,20 @@ def test_table_plane_becomes_one_box_and_the_count_is_bounded():
     assert len(lo) <= 300 and res > 0.01
 
 
+def test_table_box_is_one_layer_unless_the_table_straddles_two():
+    rng = np.random.default_rng(4)
+    table = table_cloud(rng, 20000, z=0.0005, noise_sd=0.0002, base_clearance=0.0)  # in layer 0
+    feet = rng.uniform([0.4, -0.1, 0.002], [0.5, 0.1, 0.015], (2000, 3))  # an object's foot, up to 1.5 cm
+    params = CollisionWorldParams(resolution=0.01, base_keep_out=None)
+    lo, hi, _, _ = cloud_to_boxes(np.vstack([table, feet]), params)
+    top = hi[np.argmax(np.prod(hi[:, :2] - lo[:, :2], axis=1)), 2]
+    assert top == pytest.approx(0.01)  # the feet's upper layer stays the feet's boxes
+    # The same table at z = 1 cm ± 2 mm fills layers 0 and 1: one box over both.
+    straddling = table_cloud(rng, 20000, z=0.01, noise_sd=0.002, base_clearance=0.0)
+    lo, hi, _, _ = cloud_to_boxes(straddling, params)
+    assert len(lo) == 1 and lo[0][2] == pytest.approx(0.0) and hi[0][2] == pytest.approx(0.02)
+
+
 def test_subtract_box_partitions_the_rest():
     parts = subtract_box(np.array([0, 0, 0]), np.array([10, 10, 2]), np.array([4, 4, -5]), np.array([6, 6, 1]))
     cells = _cells_of_boxes([p[0] for p in parts], [p[1] for p in parts])

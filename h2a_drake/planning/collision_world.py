@@ -141,18 +141,28 @@ def merge_cells(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+#: Two adjacent layers are one table straddling their boundary when the emptier holds at least this fraction of
+#: the fuller's cells.
+TABLE_STRADDLE_RATIO = 0.5
+
+
 def _table_plane(keys: np.ndarray, params: CollisionWorldParams) -> tuple[np.ndarray, np.ndarray] | None:
     """Cells of a dominant horizontal layer that fill its xy rectangle -> (mask of those cells, box lo/hi)."""
     if params.table_fill_ratio is None or len(keys) < 100:
         return None
     zs, counts = np.unique(keys[:, 2], return_counts=True)
-    # A table surface may straddle two layers: take the best pair of adjacent layers.
+    # A table surface may straddle two layers (both then hold most of its xy cells): take the best single
+    # layer or pair of adjacent layers. A layer above a table that only objects' feet occupy is not part of
+    # it: counting it made the table box a cell thicker than the table, and kept fingers a cell above it.
     best = None
     for i, z in enumerate(zs):
-        layers = [z] + ([z + 1] if i + 1 < len(zs) and zs[i + 1] == z + 1 else [])
-        n = counts[i] + (counts[i + 1] if len(layers) == 2 else 0)
-        if best is None or n > best[1]:
-            best = (layers, n)
+        candidates = [([z], counts[i])]
+        if i + 1 < len(zs) and zs[i + 1] == z + 1 and \
+                min(counts[i], counts[i + 1]) >= TABLE_STRADDLE_RATIO * max(counts[i], counts[i + 1]):
+            candidates.append(([z, z + 1], counts[i] + counts[i + 1]))
+        for layers, n in candidates:
+            if best is None or n > best[1]:
+                best = (layers, n)
     layers, n = best
     if n < params.table_min_fraction * len(keys):
         return None
