@@ -118,3 +118,47 @@ def test_a_turn_about_a_cups_axis_is_not_claimed():
     view = visible_view(dense @ X_true[:3, :3].T + X_true[:3, 3], np.array([1.4, 0.3, 0.8]), np.random.default_rng(4))
     est = estimate_held_pose(view, model, X_exp, symmetry_axis_O=[0, 0, 1])
     assert est.ok and est.correction[1] < 0.5 and est.correction[0] < 0.0015
+
+
+def test_a_bowl_swung_40_degrees_about_its_rim_pinch_is_found_from_the_swing_starts():
+    from h2a_drake.planning.in_hand import InHandParams, swing_starts
+
+    model, dense = sample_points("bowl_wide", 3000, seed=0), sample_points("bowl_wide", 20000, seed=1)
+    rng = np.random.default_rng(2)
+    X_exp = pose([0.0, 0.0, 0.0], [0.55, -0.2, 0.10])  # lifted, level, as the plan carries it
+    # Pinched at the rim's top on the +x side (radius 10.5 cm, 5 cm up), the closing axis radial (x_W):
+    # E's x axis is the rim's tangent (y_W), its y axis the closing axis.
+    X_WE = np.eye(4)
+    X_WE[:3, :3] = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    X_WE[:3, 3] = X_exp[:3, 3] + [0.105, 0.0, 0.05]
+    turn = swing_starts(X_exp, X_WE, [40.0])[1] @ np.linalg.inv(X_exp)  # 40° about E's x, through the pinch
+    X_true = turn @ X_exp
+    X_true[:3, 3] += [0.002, 0.0, -0.003]  # and slipped a little at the pinch
+    view = visible_view(dense @ X_true[:3, :3].T + X_true[:3, 3], np.array([1.4, 0.3, 0.8]), rng)
+    swing = InHandParams(max_translation=None, max_rotation_deg=60.0, max_pivot_gap=0.02,
+                         swing_hypotheses_deg=(20.0, 40.0))
+    est = estimate_held_pose(view, model, X_exp, params=swing, symmetry_axis_O=[0.0, 0.0, 1.0], X_W_pivot=X_WE)
+    assert est.ok, est.reason
+    assert rotation_deg(est.X_WO[:3, :3].T @ X_true[:3, :3]) < 2.0
+    assert np.linalg.norm(est.X_WO[:3, 3] - X_true[:3, 3]) < 0.005
+    # From the expected pose alone (the hang's estimate) the swing is not measured.
+    plain = estimate_held_pose(view, model, X_exp, symmetry_axis_O=[0.0, 0.0, 1.0])
+    assert not plain.ok or rotation_deg(plain.X_WO[:3, :3].T @ X_true[:3, :3]) > 10.0
+    # A bowl that left the pinch (5 cm lower: the rim below the pads) is refused by the pinch's gap.
+    X_gone = X_true.copy()
+    X_gone[:3, 3] += [0.0, 0.0, -0.05]
+    view = visible_view(dense @ X_gone[:3, :3].T + X_gone[:3, 3], np.array([1.4, 0.3, 0.8]), rng)
+    gone = estimate_held_pose(view, model, X_exp, params=swing, symmetry_axis_O=[0.0, 0.0, 1.0], X_W_pivot=X_WE)
+    assert not gone.ok and "farther off the object" in gone.reason
+
+
+def test_the_swing_envelope_adds_the_tool_turned_further_about_the_swing_axis():
+    from h2a_drake.planning.in_hand import swing_envelope
+
+    P = np.array([[0.1, 0.0, 0.05], [0.0, 0.0, 0.1]])
+    delta = pose([np.radians(20.0), 0.0, 0.0], [0.0, 0.0, 0.0])
+    env = swing_envelope(P, delta, 10.0)
+    assert env.shape == (4, 3)
+    assert np.allclose(env[:2], P @ delta[:3, :3].T)
+    assert np.allclose(env[2:], P @ pose([np.radians(30.0), 0.0, 0.0], [0, 0, 0])[:3, :3].T)
+    assert swing_envelope(P, np.eye(4), 10.0).shape == (2, 3) and swing_envelope(P, delta, 0.0).shape == (2, 3)

@@ -43,8 +43,17 @@ class InHandParams:
     min_points: int = 60
     inlier_distance: float = 0.004
     min_inlier_fraction: float = 0.6
-    max_translation: float = 0.06  # m
+    max_translation: float | None = 0.06  # m, of the object's origin (None: not bounded)
     max_rotation_deg: float = 30.0
+    #: Bound on how much farther the hand's pinch point (the TCP, ``pivot``) lies from the object's surface
+    #: in the measured pose than in the expected one, m (None: not bounded). A pinched tool swings about the
+    #: pinch: its origin may move far (and a symmetric tool's twist is not measured, which moves the pinch
+    #: round its rim), but the pinch stays on its surface.
+    max_pivot_gap: float | None = None
+    #: Turns (deg) about the pivot's x and y axes, each sign, tried as ICP starts besides the expected pose;
+    #: the best fit wins. A wide bowl pinched by its rim swings 20–50° about the pinch as it is lifted,
+    #: beyond what ICP from the expected pose converges to.
+    swing_hypotheses_deg: tuple[float, ...] = ()
 
 
 @dc.dataclass
@@ -99,14 +108,40 @@ def without_twist(X_WO: np.ndarray, X_WO_expected: np.ndarray, axis_O) -> np.nda
     return np.asarray(X_WO_expected) @ out
 
 
+def swing_starts(X_WO_expected: np.ndarray, X_W_pivot: np.ndarray | None, angles_deg) -> list[np.ndarray]:
+    """The expected pose, then the same turned by each of ``angles_deg`` (each sign) about the pivot frame's
+    (4,4) x and y axes through its origin (where the hand holds the object)."""
+    X = np.asarray(X_WO_expected, float)
+    out = [X]
+    if X_W_pivot is None:
+        return out
+    P = np.asarray(X_W_pivot, float)
+    for a in angles_deg:
+        for axis in (0, 1):
+            for sign in (1.0, -1.0):
+                t = np.radians(sign * float(a))
+                c, s_ = np.cos(t), np.sin(t)
+                R = np.eye(3)
+                i, j = [k for k in range(3) if k != axis]
+                R[i, i], R[i, j], R[j, i], R[j, j] = c, -s_, s_, c
+                turn = np.eye(4)
+                turn[:3, :3] = P[:3, :3] @ R @ P[:3, :3].T
+                turn[:3, 3] = P[:3, 3] - turn[:3, :3] @ P[:3, 3]
+                out.append(turn @ X)
+    return out
+
+
 def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_expected: np.ndarray,
                        robot_spheres: tuple[np.ndarray, np.ndarray] | None = None,
-                       params: InHandParams | None = None, symmetry_axis_O=None) -> HeldPoseEstimate:
+                       params: InHandParams | None = None, symmetry_axis_O=None,
+                       X_W_pivot: np.ndarray | None = None) -> HeldPoseEstimate:
     """Registers the object's model (``model_points_O``, its surface in its frame O) to the observed cloud
     ``points_W`` near ``X_WO_expected``; see the module docstring. ``robot_spheres`` (centres (S,3), radii
     (S,)) at the measured configuration: observed points inside them (plus the margin) are dropped first.
     ``symmetry_axis_O``: the axis of a rotationally symmetric object (a cup), about which the registration's
-    turn is arbitrary and is taken out (:func:`without_twist`); the measured displacement keeps the rest."""
+    turn is arbitrary and is taken out (:func:`without_twist`); the measured displacement keeps the rest.
+    ``X_W_pivot`` (4,4): where the hand holds the object (the TCP frame), about which the params' swing
+    hypotheses turn and from which ``max_pivot_gap`` is measured."""
     import open3d as o3d
 
     from h2a_drake.planning.perception import self_filter, voxel_downsample
@@ -122,16 +157,19 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
         return HeldPoseEstimate(False, reason, X_exp.copy(), X_exp.copy(), n, 0.0, float("nan"))
 
     P = P[np.all(np.isfinite(P), axis=1)]
-    # Only the neighbourhood of the expected object (its model's bounding sphere, grown by the crop distance).
-    centre = X_exp[:3, :3] @ M.mean(axis=0) + X_exp[:3, 3]
-    radius = np.linalg.norm(M - M.mean(axis=0), axis=1).max() + p.crop_distance
-    P = P[np.linalg.norm(P - centre, axis=1) <= radius]
+    starts = swing_starts(X_exp, X_W_pivot, p.swing_hypotheses_deg)
+    # Only the neighbourhood of the object where it may be (its model's bounding sphere at each start, grown
+    # by the crop distance).
+    c_O = M.mean(axis=0)
+    radius = np.linalg.norm(M - c_O, axis=1).max() + p.crop_distance
+    centres = np.array([X[:3, :3] @ c_O + X[:3, 3] for X in starts])
+    P = P[(np.linalg.norm(P[:, None] - centres[None], axis=2) <= radius).any(axis=1)]
     P, _ = voxel_downsample(P, p.voxel)
     if robot_spheres is not None and len(P):
         P = P[self_filter(P, robot_spheres[0], robot_spheres[1], p.self_filter_margin)]
     from scipy.spatial import cKDTree
 
-    model_W = M @ X_exp[:3, :3].T + X_exp[:3, 3]
+    model_W = np.vstack([M @ X[:3, :3].T + X[:3, 3] for X in starts])
     d, _ = cKDTree(model_W).query(P) if len(P) else (np.zeros(0), None)
     P = P[d <= p.crop_distance]
     if len(P) < p.min_points:
@@ -140,27 +178,44 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
     target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.01, max_nn=30))
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
     reg = o3d.pipelines.registration
-    T = np.linalg.inv(X_exp)  # W -> O
-    for dist in p.icp_distances:
-        r = reg.registration_icp(source, target, dist, T,
-                                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max(p.tukey_k, 0.5 * dist))),
-                                 reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations))
-        T = np.asarray(r.transformation)
-    X_WO = np.linalg.inv(T)
-    if symmetry_axis_O is not None:
-        X_WO = without_twist(X_WO, X_exp, symmetry_axis_O)
-        T = np.linalg.inv(X_WO)
-    d, _ = cKDTree(M).query(P @ T[:3, :3].T + T[:3, 3])
+    tree_M = cKDTree(M)
+
+    def register(X_start):
+        T = np.linalg.inv(X_start)  # W -> O
+        for dist in p.icp_distances:
+            r = reg.registration_icp(source, target, dist, T,
+                                     reg.TransformationEstimationPointToPlane(
+                                         reg.TukeyLoss(k=max(p.tukey_k, 0.5 * dist))),
+                                     reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations))
+            T = np.asarray(r.transformation)
+        X_WO = np.linalg.inv(T)
+        if symmetry_axis_O is not None:
+            X_WO = without_twist(X_WO, X_exp, symmetry_axis_O)
+            T = np.linalg.inv(X_WO)
+        d, _ = tree_M.query(P @ T[:3, :3].T + T[:3, 3])
+        return X_WO, d
+
+    # The best fit of the starts (the larger share within the inlier distance; the expected start first).
+    fits = [register(X) for X in starts]
+    X_WO, d = max(fits, key=lambda f: float((f[1] <= p.inlier_distance).mean()))
     inl = d <= p.inlier_distance
     frac = float(inl.mean())
     rms = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else float("nan")
     est = HeldPoseEstimate(True, "ok", X_WO, X_exp.copy(), len(P), frac, rms)
     dp, dr = est.correction
+    gap = 0.0
+    if X_W_pivot is not None:
+        o_W = np.asarray(X_W_pivot, float)[:3, 3]
+        o_meas, o_exp = (np.linalg.inv(X)[:3, :3] @ o_W + np.linalg.inv(X)[:3, 3] for X in (X_WO, X_exp))
+        gap = float(tree_M.query(o_meas)[0] - tree_M.query(o_exp)[0])
     if frac < p.min_inlier_fraction:
         est.ok, est.reason = False, f"only {100 * frac:.0f} % of {len(P)} points fit the model within " \
                                     f"{1e3 * p.inlier_distance:.0f} mm"
-    elif dp > p.max_translation or dr > p.max_rotation_deg:
+    elif (p.max_translation is not None and dp > p.max_translation) or dr > p.max_rotation_deg:
         est.ok, est.reason = False, f"implausible correction {100 * dp:.1f} cm / {dr:.1f} deg"
+    elif p.max_pivot_gap is not None and gap > p.max_pivot_gap:
+        est.ok, est.reason = False, f"implausible correction: the hand's pinch {100 * gap:.1f} cm farther off " \
+                                    f"the object than expected"
     if not est.ok:
         est.X_WO = X_exp.copy()
     return est
@@ -170,6 +225,23 @@ def hand_displacement(X_WE_now: np.ndarray, X_WO_measured: np.ndarray, X_WO_expe
     """Δ_E (4,4): the object's displacement in the hand, expressed in E (module docstring)."""
     X_WE = np.asarray(X_WE_now, float)
     return np.linalg.inv(X_WE) @ np.asarray(X_WO_measured) @ np.linalg.inv(X_WO_expected) @ X_WE
+
+
+def swing_envelope(points_E: np.ndarray, delta_E: np.ndarray, extra_deg: float) -> np.ndarray:
+    """A held tool's cloud (N,3) in E displaced by ``delta_E``, together with the same turned ``extra_deg``
+    further about the displacement's own axis through E's origin (the pinch): (2N,3), or (N,3) where there
+    is no turn or no extra. A tool swung in a pinch as it was lifted swings further when carried (PrepareTable
+    S2's wide bowl: 23° at the look after the lift, 30° in the carry; 29° and 45° in another trial)."""
+    from h2a_drake.video.geometry import so3_exp, so3_log
+
+    D = np.asarray(delta_E, float)
+    P = np.asarray(points_E, float).reshape(-1, 3) @ D[:3, :3].T + D[:3, 3]
+    w = so3_log(D[:3, :3][None])[0]
+    angle = float(np.linalg.norm(w))
+    if extra_deg <= 0.0 or angle < 1e-6:
+        return P
+    R = so3_exp((w / angle * np.radians(extra_deg))[None])[0]
+    return np.vstack([P, P @ R.T])
 
 
 def retarget(X_WE: np.ndarray, delta_E: np.ndarray) -> np.ndarray:

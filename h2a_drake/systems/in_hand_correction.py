@@ -1,7 +1,7 @@
 """The ``InHandCorrection`` system: looks at a held tool again before it is used, and re-aims the rest of the plan.
 
 Between the trajectory optimiser and the Executor. Its ``plan`` is the optimiser's plan with a short
-``observe_<tool>`` hold inserted before every object–object segment the task names
+``observe_<tool>`` hold inserted before every object–object segment (or carry) the task names
 (:meth:`~h2a_drake.tasks.base.Task.in_hand_looks`; the hand still, the tool in view).
 During that hold the trial's loop forces its event (as the planning stages are forced at the start); the
 event then
@@ -21,6 +21,12 @@ the re-aimed segment is split where the TCP is still ``second_look_distance`` fr
 and look between the parts: the mug keeps turning in the pinch on its way. Where a task gives the segment an
 anchor point on its tool (the handle's hole), the hand is only translated, so that the anchor lands where it
 was planned: a hand turned about the pinch's axis turns the pivoting tool less than itself.
+
+A look the task names before a carry (``carry_<tool>``: PrepareTable's bowl, just lifted) is measured with
+swing hypotheses about the pinch (a wide bowl pinched by its rim swings 20–50° as it leaves the table) and
+re-aims nothing: the carry is planned again from the hold, first straight up, then clear of the tool where it
+hangs and where it may swing to on the way, so that it keeps off what it would have swept into; it ends where
+it was to end, and the phases after it stand.
 
 When the tool is not seen well enough, the displacement is negligible, IK misses or the re-aimed phases do
 not plan, the plan stands as it was and the report says why. Each event's report is on ``corrections``.
@@ -57,12 +63,14 @@ from pydrake.perception import PointCloud
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from h2a_drake.errors import H2AError
-from h2a_drake.planning.in_hand import InHandParams, estimate_held_pose, hand_displacement, retarget
+from h2a_drake.planning.in_hand import InHandParams, estimate_held_pose, hand_displacement, retarget, swing_envelope
 from h2a_drake.planning.phases import PhasePlan, PlanResult
 from h2a_drake.systems.kinematic_trajectory_optimizer import KinematicTrajectoryOptimizerParams, cloud_points
 
 OBSERVE_PREFIX = "observe_"
+CARRY_PREFIX = "carry_"
 FINAL_SUFFIX = "_final"  # the part of a segment after its second look
+RAISE_SUFFIX = ".raise"  # a re-planned carry's first, straight rise
 
 
 @dc.dataclass
@@ -79,6 +87,17 @@ class InHandCorrectionParams:
     dwell_s: float = 0.6
     observe_after_s: float = 0.4
     estimate: InHandParams = dc.field(default_factory=InHandParams)
+    #: The estimate of a look before a carry (the tool just lifted): started from swings about the pinch too,
+    #: and bounded by whether the pinch is still on the tool, not by how far its origin moved (a bowl pinched by
+    #: its rim swings 20–50° about the pinch as it is lifted; its far rim drops 5–8 cm).
+    carry_estimate: InHandParams = dc.field(default_factory=lambda: InHandParams(
+        max_translation=None, max_rotation_deg=60.0, max_pivot_gap=0.02, swing_hypotheses_deg=(20.0, 40.0)))
+    #: The carry after such a look is planned clear of the tool swung this much further than measured, about
+    #: the measured swing's axis (deg; see :func:`~h2a_drake.planning.in_hand.swing_envelope`).
+    carry_swing_margin_deg: float = 15.0
+    #: The re-planned carry first rises this high (m, in this many steps) with the tool as measured.
+    carry_raise_m: float = 0.06
+    carry_raise_steps: int = 5
     #: A displacement below both of these leaves the plan as it is (m, deg).
     min_translation: float = 0.001
     min_rotation_deg: float = 0.5
@@ -121,11 +140,17 @@ class _State:
     held: dict = dc.field(default_factory=dict)
 
 
+def is_carry(request) -> bool:
+    """A carry of a held tool (``carry_<tool>``: from its lift to where its object–object segment starts)."""
+    return bool(request.attached) and request.robot_exclude is None and request.name.startswith(CARRY_PREFIX)
+
+
 def observe_segments(requests, looks: tuple[str, ...]) -> list:
     """The requests an observation precedes: object–object segments (they carry a tool and keep the robot
-    itself off their target) named in ``looks`` (or the part of one after its second look)."""
-    return [r for r in requests if r.attached and r.robot_exclude is not None and r.kind == "interaction"
-            and r.name.removesuffix(FINAL_SUFFIX) in looks]
+    itself off their target) named in ``looks`` (or the part of one after its second look), and carries
+    named there (the tool just lifted)."""
+    return [r for r in requests if r.attached and r.name.removesuffix(FINAL_SUFFIX) in looks
+            and ((r.robot_exclude is not None and r.kind == "interaction") or is_carry(r))]
 
 
 def with_holds(plan: PlanResult, requests, dwell_s: float, looks: tuple[str, ...]) -> PlanResult:
@@ -137,8 +162,8 @@ def with_holds(plan: PlanResult, requests, dwell_s: float, looks: tuple[str, ...
     for r in observe_segments(requests, looks):
         names = [p.name for p in phases]
         i = next((k for k, n in enumerate(names) if n in (r.name, f"{r.name}.approach")), None)
-        if i is None or i == 0 or names[i - 1].startswith(OBSERVE_PREFIX):
-            continue
+        if i is None or i == 0 or names[i - 1].startswith(OBSERVE_PREFIX) or names[i - 1] == f"{r.name}{RAISE_SUFFIX}":
+            continue  # the first phase, or looked at already (a re-planned carry rises from its hold first)
         prev = phases[i - 1]
         q = np.asarray(prev.q[-1], float)
         phases.insert(i, PhasePlan(f"{OBSERVE_PREFIX}{r.attached}", np.array([0.0, dwell_s]), np.stack([q, q]),
@@ -259,10 +284,11 @@ class InHandCorrection(LeafSystem):
         report = {"tool": tool, "hold": plan.phases[i].name, "corrected": False}
         requests = s.requests if s.requests is not None else self._requests(context, plan)
         nxt = plan.phases[i + 1].name if i + 1 < len(plan.phases) else ""
-        seg = next((j for j, r in enumerate(requests) if r.attached == tool and r.robot_exclude is not None
-                    and nxt in (r.name, f"{r.name}.approach")), None)
+        seg = next((j for j, r in enumerate(requests) if r.attached == tool
+                    and (r.robot_exclude is not None or is_carry(r)) and nxt in (r.name, f"{r.name}.approach")), None)
         if seg is None:
-            return {**report, "reason": f"no object-object segment of {tool!r} follows the hold"}, None
+            return {**report, "reason": f"no object-object segment or carry of {tool!r} follows the hold"}, None
+        carry = is_carry(requests[seg])
         objects = {k: cloud_points(v) for k, v in self._objects.Eval(context).items()}
         if tool not in self._models or tool not in objects:
             raise H2AError(f"no catalogue model or planning cloud of the held {tool!r} (have {sorted(self._models)})")
@@ -288,8 +314,8 @@ class InHandCorrection(LeafSystem):
 
             points = points[above_table(points, table, p.table_clearance)]
         spheres = (self._spheres.centres(self._kin.link_poses(q_now[None]))[0], self._spheres.r)
-        est = estimate_held_pose(points, self._models[tool], X_exp, spheres, p.estimate,
-                                 symmetry_axis_O=self._axes.get(tool))
+        est = estimate_held_pose(points, self._models[tool], X_exp, spheres, p.carry_estimate if carry else p.estimate,
+                                 symmetry_axis_O=self._axes.get(tool), X_W_pivot=X_WE_now if carry else None)
         report["estimate"] = est.to_json()
         if not est.ok:
             return {**report, "reason": f"the held {tool} was not measured: {est.reason}"}, None
@@ -298,6 +324,50 @@ class InHandCorrection(LeafSystem):
         if dp < p.min_translation and dr < p.min_rotation_deg and requests[seg].name not in p.second_look:
             return {**report, "reason": "negligible displacement"}, None
         delta_E = hand_displacement(X_WE_now, est.X_WO, X_exp)
+        q_hold = np.asarray(plan.phases[i].q[-1], float)
+        kto = p.planner
+        if carry:
+            # Not re-aimed: the carry alone is planned again from the hold with the tool's cloud where it was
+            # measured (a swung bowl is carried over what it would have hit), to where it was to end; the
+            # phases after it stand (the tool settles on its target as planned: a bowl released tilted drops
+            # level onto the plate, where a plan with the tilted bowl would call its low rim into the table).
+            # First straight up by ``carry_raise_m`` with the tool where it hangs (a swung bowl's low rim is at
+            # the table), then the carry, clear of the tool where it hangs and where it will swing to on the way.
+            swept = swing_envelope(P_E, delta_E, p.carry_swing_margin_deg)
+            P_E = P_E @ delta_E[:3, :3].T + delta_E[:3, 3]
+            cache = WorldCache(cloud_points(self._scene.Eval(context)), objects, kto.world, kto.X_WBase(),
+                               robot=kto.robot)
+            r = requests[seg]
+            up = X_WE_now[None].repeat(p.carry_raise_steps, axis=0)
+            up[:, 2, 3] += np.linspace(0.0, p.carry_raise_m, p.carry_raise_steps + 1)[1:]
+            Q_up, _ = ik_dls(self._kin, up, np.repeat(q_hold[None], len(up), axis=0), iterations=80,
+                             joint_weights=self._kin.joint_weights)
+            e, _ = pose_error(self._kin.tcp_pose(Q_up), up)
+            if np.linalg.norm(e[:, 3:], axis=1).max() > p.approach_tolerance_m:
+                return {**report, "reason": "IK misses the raise before the re-planned carry"}, None
+            raise_ = dc.replace(r, name=f"{r.name}{RAISE_SUFFIX}", kind="interaction",
+                                waypoints=np.vstack([q_hold[None], Q_up]), fallback=None)
+            free = r if r.kind == "free" else (r.fallback or dc.replace(r, kind="free", waypoints=r.waypoints[-1:]))
+            redone = plan_phases(cache, q_hold, [raise_], kto.trajopt, grasp={tool: P_E})
+            if redone.success:
+                carried = plan_phases(cache, Q_up[-1], [dc.replace(free, fallback=None)], kto.trajopt,
+                                      grasp={tool: swept})
+                redone = dc.replace(carried, phases=list(redone.phases) + list(carried.phases))
+            if not redone.success:
+                return {**report, "reason": f"the re-planned carry failed: {redone.reason}"}, None
+            name = r.name
+            after = i + 1
+            while after < len(plan.phases) and plan.phases[after].name in (name, f"{name}.approach"):
+                after += 1
+            end_old = np.asarray(plan.phases[after - 1].q[-1], float)
+            end_new = np.asarray(redone.phases[-1].q[-1], float) if redone.phases else q_hold
+            if np.max(np.abs(end_new - end_old)) > 1e-6:
+                return {**report, "reason": "the re-planned carry ends elsewhere than the planned one"}, None
+            spliced = with_holds(dc.replace(plan, phases=list(plan.phases[:i + 1]) + list(redone.phases)
+                                            + list(plan.phases[after:])), requests, p.dwell_s, p.looks)
+            held[tool] = (delta_E @ X_EO, P_E)
+            return {**report, "corrected": True, "reason": "ok"}, dc.replace(s, plan=spliced, requests=requests,
+                                                                              held=held)
         aim = delta_E
         anchor = p.anchors.get(requests[seg].name.removesuffix(FINAL_SUFFIX))
         if anchor is not None:
@@ -335,13 +405,11 @@ class InHandCorrection(LeafSystem):
         # The hold's configuration starts the segment's path: the step onto the re-aimed waypoints is planned
         # in the segment's world (where the tool may near its target), not as a free-space approach in which
         # the target is an obstacle (after a second look the mug is a few cm from the branch).
-        q_hold = np.asarray(plan.phases[i].q[-1], float)
         head = aimed[0]
         aimed[0] = dc.replace(head, waypoints=np.vstack([q_hold[None], head.waypoints]),
                               robot_check_until=None if head.robot_check_until is None else head.robot_check_until + 1)
         # 3. Plan them and the rest from the hold, the tool riding where it was measured.
         P_E = P_E @ delta_E[:3, :3].T + delta_E[:3, 3]
-        kto = p.planner
         cache = WorldCache(cloud_points(self._scene.Eval(context)), objects, kto.world, kto.X_WBase(), robot=kto.robot)
         rest = plan_phases(cache, q_hold, aimed + list(requests[end:]), kto.trajopt, grasp={tool: P_E})
         if not rest.success:

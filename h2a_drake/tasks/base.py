@@ -172,7 +172,8 @@ class Task(abc.ABC):
         """Object–object phases before which the held tool is looked at again and the rest of the plan
         re-aimed by where it sits in the hand (:class:`~h2a_drake.systems.in_hand_correction.InHandCorrection`;
         default: none, the plan executes as planned). A task names those whose tool perception measures well
-        in the hand and whose target needs it."""
+        in the hand and whose target needs it; a name ``carry_<tool>`` looks right after the lift and plans
+        the carry again with the tool where it hangs (nothing re-aimed)."""
         return ()
 
     def second_look(self) -> tuple[str, ...]:

@@ -49,6 +49,13 @@ class PrepareTable(Task):
     bowl = "bowl"
     box = "cookie_box"
 
+    def in_hand_looks(self) -> tuple[str, ...]:
+        """The bowl's carry: pinched by its rim, the bowl swings 20° (the standard bowl) to 50° (the wide one)
+        about the pinch as it is lifted, and its far rim, 5–8 cm lower than planned, swept the cookie box over
+        on the way to the plate (S2 seeds 100 and 104). The look after the lift measures where it hangs and the
+        carry is planned with it."""
+        return ("carry_bowl",)
+
     # ---- success ------------------------------------------------------------------------------------
     def check_success(self, plant: MultibodyPlant, plant_context, scenario: Scenario) -> Outcome:
         from h2a_drake.assets.objects import object_info

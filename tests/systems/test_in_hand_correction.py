@@ -1,5 +1,6 @@
 """The InHandCorrection system: a hold before the object–object segment, then, fed a synthetic depth image of
-a mug turned 8° in the hand, a re-aimed plan that puts the mug where the original plan put it."""
+a mug turned 8° in the hand, a re-aimed plan that puts the mug where the original plan put it (or, looked at
+before its carry, the carry planned again with the mug where it sits and nothing re-aimed)."""
 
 from __future__ import annotations
 
@@ -122,6 +123,16 @@ def _same(a, b) -> bool:
 PARAMS = InHandCorrectionParams(objects=[("mug", "mug")], looks=("hang",))
 
 
+def _look_at_the_turned_mug(dut, context):
+    """Forces the look; asserts it measured the mug's 8° and corrected the plan: (report, plan, its names)."""
+    dut.ExecuteForcedEvents(context)
+    (report,) = dut.GetOutputPort("corrections").Eval(context)
+    assert report["corrected"], report["reason"]
+    assert report["estimate"]["correction_deg"] == pytest.approx(8.0, abs=1.0)
+    plan = dut.GetOutputPort("plan").Eval(context)
+    return report, plan, [p.name for p in plan.phases]
+
+
 def test_a_hold_comes_before_the_segment_and_nothing_else_changes(setup):
     for off in (dc.replace(PARAMS, enabled=False), dc.replace(PARAMS, looks=())):  # off, or no look named
         dut = InHandCorrection(off)
@@ -146,12 +157,7 @@ def test_the_re_aimed_plan_puts_the_turned_mug_where_the_plan_put_it(setup, anch
     params = dc.replace(PARAMS, anchors={"hang": tuple(p_anchor)} if anchored else {})
     dut = InHandCorrection(params)
     context = _context(dut, setup["inputs"])
-    dut.ExecuteForcedEvents(context)
-    (report,) = dut.GetOutputPort("corrections").Eval(context)
-    assert report["corrected"], report["reason"]
-    assert report["estimate"]["correction_deg"] == pytest.approx(8.0, abs=1.0)
-    plan = dut.GetOutputPort("plan").Eval(context)
-    names = [p.name for p in plan.phases]
+    report, plan, names = _look_at_the_turned_mug(dut, context)
     assert names[:2] == ["lift_mug", "observe_mug"] and "hang" in names and names[-1] == "release_mug"
     assert _same(plan.phases[:1], setup["plan"].phases[:1])  # what has been executed is unchanged
     assert dut.observation_times(context, 0.08) == []  # the one hold is done
@@ -185,3 +191,35 @@ def test_a_mug_out_of_view_leaves_the_plan_as_it_was(setup):
     (report,) = dut.GetOutputPort("corrections").Eval(context)
     assert not report["corrected"] and "not measured" in report["reason"]
     assert [p.name for p in dut.GetOutputPort("plan").Eval(context).phases] == before
+
+
+def test_a_look_before_the_carry_plans_the_carry_again_with_the_tool_where_it_hangs_and_re_aims_nothing(setup):
+    inputs = dict(setup["inputs"])
+    plan, requests = setup["plan"], inputs["plan_request"]
+    q_lift_end = plan.phases[0].q[-1]
+    # A carry from the lift's end, turning the base joint 0.05 rad, to where the hang starts.
+    q_hang = np.vstack([q_lift_end + [0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], plan.phases[1].q])
+    carry = PhasePlan("carry_mug", np.array([0.0, 0.5]), np.stack([q_lift_end, q_hang[0]]), -0.03, "test", 0.05)
+    hang = PhasePlan("hang", 0.4 * np.arange(len(q_hang)), q_hang, -0.03, "test", 0.05)
+    inputs["plan"] = dc.replace(plan, phases=[plan.phases[0], carry, hang, plan.phases[2]])
+    inputs["plan_request"] = [requests[0], PhaseRequest("carry_mug", "free", q_hang[:1], hand_width=-0.03,
+                                                        attached="mug"),
+                              dc.replace(requests[1], waypoints=q_hang), requests[2]]
+    dut = InHandCorrection(dc.replace(PARAMS, looks=("carry_mug",)))
+    context = _context(dut, inputs)
+    assert [p.name for p in dut.GetOutputPort("plan").Eval(context).phases] == \
+        ["lift_mug", "observe_mug", "carry_mug", "hang", "release_mug"]
+    _, new, names = _look_at_the_turned_mug(dut, context)
+    assert names[:4] == ["lift_mug", "observe_mug", "carry_mug.raise", "carry_mug"] and names[-1] == "release_mug"
+    # First straight up by the raise, the hand's orientation kept.
+    kin = setup["kin"]
+    X0, X1 = kin.tcp_pose(new.phases[2].q[[0, -1]])
+    assert X1[2, 3] - X0[2, 3] == pytest.approx(PARAMS.carry_raise_m, abs=0.002)
+    assert np.linalg.norm(X1[:2, 3] - X0[:2, 3]) < 0.002 and rotation_deg(X0[:3, :3].T @ X1[:3, :3]) < 1.0
+    # Nothing re-aimed: the phases after the carry are the plan's.
+    assert _same(new.phases[names.index("hang"):], inputs["plan"].phases[2:])
+    assert np.allclose(new.phases[names.index("carry_mug")].q[-1], q_hang[0])
+    # The tool rides where it was measured: 8° and 5 mm from the plan's assumption.
+    X_EO, _ = dut._get(context).held["mug"]
+    X_true = setup["delta_E"] @ setup["X_EO_plan"]
+    assert rotation_deg(X_EO[:3, :3].T @ X_true[:3, :3]) < 1.0 and np.linalg.norm(X_EO[:3, 3] - X_true[:3, 3]) < 0.003
