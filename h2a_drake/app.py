@@ -396,12 +396,7 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
             meshcat.PublishRecording()
         if log is not None:
             log.json("/trial/outcome", root.get_time(), outcome.to_json())
-        failure = None
-        if not outcome.success:
-            failure = {"stage": "execution", "reason": outcome.reason}
-            lost = held.describe()
-            if lost:
-                failure["last_touched"] = lost
+        failure = execution_failure(outcome, steering_out["in_hand_corrections"], held.describe())
         details = {**outcome.details, "held": held.summary()}
         return RunResult(scenario.task, scenario.variant, seed, config.method, outcome.success, failure,
                          planning_time, n_assemblies, float(root.get_time()), steering_out, details)
@@ -413,6 +408,21 @@ def run_trial(scenario: Scenario, seed: int, config: AppConfig, *, meshcat=None,
     finally:
         if log is not None:
             log.close()
+
+
+def execution_failure(outcome, corrections: list, last_touched: str | None) -> dict | None:
+    """The failure reason of an executed trial (None: it succeeded). Where an in-hand look found the tool out of
+    the hand (the plan stopped there), that is the reason (``tool_lost: ...``) and the verdict on the scene is
+    kept beside it (``outcome``); ``last_touched`` says where the robot last touched each grasped object."""
+    if outcome.success:
+        return None
+    lost = next((c for c in corrections if c.get("lost")), None)
+    failure = {"stage": "execution", "reason": f"tool_lost: {lost['reason']}" if lost else outcome.reason}
+    if lost:
+        failure["outcome"] = outcome.reason
+    if last_touched:
+        failure["last_touched"] = last_touched
+    return failure
 
 
 def _failed(scenario, seed, config, reason, planning_time, n_assemblies, composition) -> RunResult:

@@ -1,4 +1,5 @@
-"""The app judges a trial once the scene has come to rest (or a timeout), not while a mug still swings."""
+"""The app judges a trial once the scene has come to rest (or a timeout), not while a mug still swings, and says
+why a trial failed."""
 
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -44,3 +45,18 @@ def test_other_verdicts_are_final_at_once():
     judge, calls = _judge(sim, rests_at=0.0, then=Outcome(False, "fell_on_table: the mug lies on the table"))
     out = advance_until_judged(sim, judge, t_end=4.0, rest_timeout_s=6.0)
     assert out.reason.startswith("fell_on_table") and calls == pytest.approx([4.0])
+
+
+def test_a_tool_lost_at_a_look_is_the_failure_reason_and_the_verdict_is_kept():
+    from h2a_drake.app import execution_failure
+
+    lost = [{"tool": "bowl", "corrected": False, "lost": True,
+             "reason": "the bowl left the hand before carry_bowl: it is not in the hand: ..."}]
+    failed = Outcome(False, "bowl_not_on_plate: the bowl touches the table")
+    f = execution_failure(failed, lost, "the bowl last touched the robot at 5.80 s (in close_hand)")
+    assert f["stage"] == "execution" and f["reason"].startswith("tool_lost: the bowl left the hand")
+    assert f["outcome"] == failed.reason and "5.80 s" in f["last_touched"]
+    # A look that measured (or did not) is not a loss: the scene's verdict is the reason.
+    measured = [{"tool": "bowl", "corrected": True, "reason": "ok"}]
+    assert execution_failure(failed, measured, None) == {"stage": "execution", "reason": failed.reason}
+    assert execution_failure(Outcome(True, "ok"), lost, None) is None

@@ -149,7 +149,8 @@ def test_a_bowl_swung_40_degrees_about_its_rim_pinch_is_found_from_the_swing_sta
     X_gone[:3, 3] += [0.0, 0.0, -0.05]
     view = visible_view(dense @ X_gone[:3, :3].T + X_gone[:3, 3], np.array([1.4, 0.3, 0.8]), rng)
     gone = estimate_held_pose(view, model, X_exp, params=swing, symmetry_axis_O=[0.0, 0.0, 1.0], X_W_pivot=X_WE)
-    assert not gone.ok and "farther off the object" in gone.reason
+    assert not gone.ok and gone.lost and "not in the hand" in gone.reason and gone.to_json()["lost"]
+    assert not est.lost
 
 
 def test_the_swing_envelope_adds_the_tool_turned_further_about_the_swing_axis():

@@ -49,7 +49,7 @@ class InHandParams:
     #: in the measured pose than in the expected one, m (None: not bounded). A pinched tool swings about the
     #: pinch: its origin may move far (and a symmetric tool's twist is not measured, which moves the pinch
     #: round its rim), but the pinch stays on its surface.
-    max_pivot_gap: float | None = None
+    max_pivot_gap: float | None = 0.02
     #: Turns (deg) about the pivot's x and y axes, each sign, tried as ICP starts besides the expected pose;
     #: the best fit wins. A wide bowl pinched by its rim swings 20–50° about the pinch as it is lifted,
     #: beyond what ICP from the expected pose converges to.
@@ -65,6 +65,8 @@ class HeldPoseEstimate:
     num_points: int
     inlier_fraction: float
     rms: float  # m, of the inliers
+    #: The object fits the view well but not where the hand holds it (``max_pivot_gap``): it left the hand.
+    lost: bool = False
 
     @property
     def correction(self) -> tuple[float, float]:
@@ -74,7 +76,7 @@ class HeldPoseEstimate:
 
     def to_json(self) -> dict:
         dp, dr = self.correction
-        return {"ok": self.ok, "reason": self.reason, "num_points": self.num_points,
+        return {"ok": self.ok, "reason": self.reason, "lost": self.lost, "num_points": self.num_points,
                 "inlier_fraction": round(self.inlier_fraction, 3), "rms_mm": round(1e3 * self.rms, 2),
                 "correction_cm": round(100 * dp, 2), "correction_deg": round(dr, 2)}
 
@@ -211,11 +213,11 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
     if frac < p.min_inlier_fraction:
         est.ok, est.reason = False, f"only {100 * frac:.0f} % of {len(P)} points fit the model within " \
                                     f"{1e3 * p.inlier_distance:.0f} mm"
+    elif p.max_pivot_gap is not None and gap > p.max_pivot_gap:
+        est.ok, est.lost = False, True
+        est.reason = f"it is not in the hand: the hand's pinch is {100 * gap:.1f} cm farther off it than planned"
     elif (p.max_translation is not None and dp > p.max_translation) or dr > p.max_rotation_deg:
         est.ok, est.reason = False, f"implausible correction {100 * dp:.1f} cm / {dr:.1f} deg"
-    elif p.max_pivot_gap is not None and gap > p.max_pivot_gap:
-        est.ok, est.reason = False, f"implausible correction: the hand's pinch {100 * gap:.1f} cm farther off " \
-                                    f"the object than expected"
     if not est.ok:
         est.X_WO = X_exp.copy()
     return est

@@ -28,7 +28,8 @@ re-aims nothing: the carry is planned again from the hold, first straight up, th
 hangs and where it may swing to on the way, so that it keeps off what it would have swept into; it ends where
 it was to end, and the phases after it stand.
 
-When the tool is not seen well enough, the displacement is negligible, IK misses or the re-aimed phases do
+When the tool fits the view but not where the hand holds it (it left the hand), the plan ends with the hold and
+the report says so (``lost``; the trial's failure reason then names it). When the tool is not seen well enough, the displacement is negligible, IK misses or the re-aimed phases do
 not plan, the plan stands as it was and the report says why. Each event's report is on ``corrections``.
 The loops of :mod:`h2a_drake.hardware.run` build the diagram with the correction off (see there).
 
@@ -315,8 +316,13 @@ class InHandCorrection(LeafSystem):
             points = points[above_table(points, table, p.table_clearance)]
         spheres = (self._spheres.centres(self._kin.link_poses(q_now[None]))[0], self._spheres.r)
         est = estimate_held_pose(points, self._models[tool], X_exp, spheres, p.carry_estimate if carry else p.estimate,
-                                 symmetry_axis_O=self._axes.get(tool), X_W_pivot=X_WE_now if carry else None)
+                                 symmetry_axis_O=self._axes.get(tool), X_W_pivot=X_WE_now)
         report["estimate"] = est.to_json()
+        if est.lost:
+            # The rest of the plan would carry nothing: it ends with the hold, and the trial says why.
+            stopped = dc.replace(plan, phases=list(plan.phases[:i + 1]))
+            return {**report, "lost": True, "reason": f"the {tool} left the hand before {nxt}: "
+                                                      f"{est.reason}"}, dc.replace(s, plan=stopped)
         if not est.ok:
             return {**report, "reason": f"the held {tool} was not measured: {est.reason}"}, None
         dp, dr = est.correction

@@ -223,3 +223,20 @@ def test_a_look_before_the_carry_plans_the_carry_again_with_the_tool_where_it_ha
     X_EO, _ = dut._get(context).held["mug"]
     X_true = setup["delta_E"] @ setup["X_EO_plan"]
     assert rotation_deg(X_EO[:3, :3].T @ X_true[:3, :3]) < 1.0 and np.linalg.norm(X_EO[:3, 3] - X_true[:3, 3]) < 0.003
+
+
+def test_a_mug_that_left_the_hand_stops_the_plan_at_the_hold(setup):
+    # The mug seen 6 cm below where the hand holds it (it slid out of the pinch), the same turn.
+    inputs = dict(setup["inputs"])
+    X_low = setup["X_WO_true"].copy()
+    X_low[2, 3] -= 0.06
+    dense = sample_points("mug", 40000, seed=3)
+    X_WC = _look_at(X_low[:3, 3] + [0.5, 0.35, 0.35], X_low[:3, 3])
+    inputs["camera0.depth_image"] = _depth_image(dense @ X_low[:3, :3].T + X_low[:3, 3], X_WC)
+    inputs["camera0.X_WC"] = RigidTransform(RotationMatrix(X_WC[:3, :3]), X_WC[:3, 3])
+    dut = InHandCorrection(dc.replace(PARAMS, estimate=dc.replace(PARAMS.estimate, max_translation=None)))
+    context = _context(dut, inputs)
+    dut.ExecuteForcedEvents(context)
+    (report,) = dut.GetOutputPort("corrections").Eval(context)
+    assert report["lost"] and not report["corrected"] and "left the hand before hang" in report["reason"]
+    assert [p.name for p in dut.GetOutputPort("plan").Eval(context).phases] == ["lift_mug", "observe_mug"]
