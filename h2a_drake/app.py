@@ -91,7 +91,8 @@ def load_priors(config: AppConfig, scenario: Scenario):
         else:
             prior = load_prior(path / "prior", kind="object_object")
             phases.append(InteractionPhase(ph.name, "object_object", ph.objects[0], ph.objects[1],
-                                           aperture=task.apertures(scenario).get(ph.name)))
+                                           aperture=task.apertures(scenario).get(ph.name),
+                                           pour_tilt_deg=task.pour_tilts(scenario).get(ph.name)))
         priors.append(prior)
     return phases, priors
 

@@ -1,4 +1,4 @@
-"""The aperture term of S (steering.compose.aperture_miss) and HangMugTree's handle aperture.
+"""The aperture term of S (steering.compose.aperture_miss) and HangMugTree's handle aperture; the pour term.
 
 Why it exists: on HangMugTree S1 (session 7) the hang prior's final particles put the handle 1.8–3.4 cm
 from the ring's centre and S had no term that told a handle on the branch from one beside it.
@@ -117,3 +117,26 @@ def test_no_target_points_is_a_miss_and_only_named_segments_count():
     (none,) = aperture_miss(assembly, {"tree": np.zeros((0, 3))}, {"mug": X0, "tree": X0}, {"mug": X0},
                             {"other": handle_aperture("mug")}, ApertureTermParams())
     assert none == 0.0
+
+
+def test_the_pour_term_costs_a_pour_that_tilts_the_opening_too_little():
+    from h2a_drake.steering.compose import PourTermParams, pour_miss
+
+    def tilted(deg):  # the cloud frame turned about x by deg at the segment's end (straight up at its start)
+        X = np.eye(4)
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        X[1:3, 1:3] = [[c, -s], [s, c]]
+        return X
+
+    ends = [tilted(d) for d in (120.0, 95.0, 85.0, 40.0)]
+    X_AE = _pose([0.0, 0.0, 0.12])
+    paths = np.stack([np.stack([_pose([0, 0, 0.1]) if h < H - 1 else X for h in range(H)]) for X in ends])
+    segments = [types.SimpleNamespace(name="grasp", kind=AGENT_OBJECT, tool="cup", target=None),
+                types.SimpleNamespace(name="pour", kind=OBJECT_OBJECT, tool="cup", target="bowl")]
+    M = len(ends)
+    X_WE = paths @ X_AE
+    assembly = types.SimpleNamespace(num_particles=M, segments=segments, X_WE=[X_WE[:, :1].repeat(H, 1), X_WE],
+                                     grasps={"cup": np.repeat(X_AE[None], M, axis=0)})
+    miss = pour_miss(assembly, {"cup": np.eye(4)}, {"pour": 90.0}, PourTermParams())
+    assert miss == pytest.approx([0.0, 0.0, 0.5, 1.0])
+    assert np.all(pour_miss(assembly, {"cup": np.eye(4)}, {"other": 90.0}, PourTermParams()) == 0.0)

@@ -69,6 +69,10 @@ class InteractionPhase:
     #: (:class:`~h2a_drake.tasks.base.Aperture`, in the tool's body frame; None: nothing), see
     #: :func:`aperture_miss`; from :meth:`~h2a_drake.tasks.base.Task.apertures`.
     aperture: object = None
+    #: object_object only: the least tilt of the tool's opening from straight up (deg) that the segment must
+    #: reach for the tool's contents to leave it (None: nothing), see :func:`pour_miss`; from
+    #: :meth:`~h2a_drake.tasks.base.Task.pour_tilts`.
+    pour_tilt_deg: float | None = None
 
 
 @dc.dataclass
@@ -90,6 +94,7 @@ class CompositionProblem:
     grasp: "GraspTermParams" = dc.field(default_factory=lambda: GraspTermParams())
     overlap: "OverlapTermParams" = dc.field(default_factory=lambda: OverlapTermParams())
     aperture: "ApertureTermParams" = dc.field(default_factory=lambda: ApertureTermParams())
+    pour: "PourTermParams" = dc.field(default_factory=lambda: PourTermParams())
     #: Called with (assembly, S) after every scoring of the particles (e.g. to draw them as they denoise).
     observer: object = None
 
@@ -138,6 +143,12 @@ class CompositionProblem:
                 scores.terms["aperture"] = miss
                 scores.weights["aperture"] = self.aperture.weight
                 scores.total = scores.total + self.aperture.weight * miss
+        pours = {ph.name: ph.pour_tilt_deg for ph in self.phases if ph.pour_tilt_deg is not None}
+        if pours:
+            miss = pour_miss(assembly, self.X_W_cloud, pours, self.pour)
+            scores.terms["pour"] = miss
+            scores.weights["pour"] = self.pour.weight
+            scores.total = scores.total + self.pour.weight * miss
         return assembly, scores
 
     def scorer(self, x0s) -> np.ndarray:
@@ -391,6 +402,35 @@ def object_object_motions(assembly: Assembly, X_W_cloud: dict):
         T_tool = tool_cloud_motion(assembly, index, X_W_cloud)
         yield index, seg, T_tool, moved.get(seg.target)
         moved[seg.tool] = T_tool[:, -1]
+
+
+@dc.dataclass
+class PourTermParams:
+    """The pour term of S: does an object–object segment tilt its tool far enough for the contents to leave it?
+
+    The tool's opening faces straight up as perception saw it (its cloud frame's +z); the segment's steepest
+    tilt of that axis from W's +z short of the task's least tilt costs ``(least − steepest) / ramp_deg``, at most
+    1. PourInBowl S1 seed 102 (session 10) poured at 81–85° and the spheres stayed in the cup: the prior's
+    sample tilted less than any demonstration (92–123°) and nothing in S said so."""
+
+    weight: float = 1.0
+    ramp_deg: float = 10.0
+
+
+def pour_miss(assembly: Assembly, X_W_cloud: dict, least_tilt_deg: dict, params: PourTermParams) -> np.ndarray:
+    """(M,) in [0, 1], the mean over the object–object segments named in ``least_tilt_deg`` ({segment name:
+    deg}) of how far the steepest tilt of the tool's opening falls short (:class:`PourTermParams`)."""
+    miss = np.zeros(assembly.num_particles)
+    n = 0
+    for index, seg in enumerate(assembly.segments):
+        need = least_tilt_deg.get(seg.name)
+        if seg.kind != OBJECT_OBJECT or need is None:
+            continue
+        T = tool_cloud_motion(assembly, index, X_W_cloud)  # (M,H,4,4); the opening's axis: T[..., :3, 2]
+        steepest = np.degrees(np.arccos(np.clip(T[..., 2, 2], -1.0, 1.0))).max(axis=1)
+        miss += np.clip((need - steepest) / params.ramp_deg, 0.0, 1.0)
+        n += 1
+    return miss / max(n, 1)
 
 
 @dc.dataclass

@@ -191,6 +191,11 @@ class Task(abc.ABC):
         (default: none), e.g. a mug's handle onto a branch. The aperture term of S enforces it."""
         return {}
 
+    def pour_tilts(self, scenario: Scenario) -> dict[str, float]:
+        """Object–object phase name → the least tilt (deg) of the tool's opening from straight up that the phase
+        must reach for the tool's contents to leave it (default: none). The pour term of S enforces it."""
+        return {}
+
     def add_extra_models(self, plant: MultibodyPlant, scenario: Scenario) -> None:
         """Bodies a task adds beyond its objects (e.g. the spheres to pour). Called before Finalize."""
 

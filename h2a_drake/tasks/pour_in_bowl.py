@@ -37,6 +37,11 @@ class PourInBowl(Task):
         # 10-23 of 16-24 spheres in the cup (5 trials); at 1.35-1.5 cm the cup poured (3).
         return {"grasp": 2.0 * float(scenario.task_params.particle_radius)}
 
+    def pour_tilts(self, scenario: Scenario) -> dict[str, float]:
+        # The spheres roll out once the cup's wall slopes down to the rim: past 90°. Measured (session 10,
+        # seeds 100-105): pours planned to 89-123° poured (two at 89-90°); one planned to 81-85° kept all 20.
+        return {"pour": 90.0}
+
     # ---- scene -------------------------------------------------------------------------------------
     def add_extra_models(self, plant: MultibodyPlant, scenario: Scenario) -> None:
         p = scenario.task_params
