@@ -113,6 +113,8 @@ def without_twist(X_WO: np.ndarray, X_WO_expected: np.ndarray, axis_O) -> np.nda
 def swing_starts(X_WO_expected: np.ndarray, X_W_pivot: np.ndarray | None, angles_deg) -> list[np.ndarray]:
     """The expected pose, then the same turned by each of ``angles_deg`` (each sign) about the pivot frame's
     (4,4) x and y axes through its origin (where the hand holds the object)."""
+    from h2a_drake.video.geometry import so3_exp
+
     X = np.asarray(X_WO_expected, float)
     out = [X]
     if X_W_pivot is None:
@@ -121,13 +123,8 @@ def swing_starts(X_WO_expected: np.ndarray, X_W_pivot: np.ndarray | None, angles
     for a in angles_deg:
         for axis in (0, 1):
             for sign in (1.0, -1.0):
-                t = np.radians(sign * float(a))
-                c, s_ = np.cos(t), np.sin(t)
-                R = np.eye(3)
-                i, j = [k for k in range(3) if k != axis]
-                R[i, i], R[i, j], R[j, i], R[j, j] = c, -s_, s_, c
                 turn = np.eye(4)
-                turn[:3, :3] = P[:3, :3] @ R @ P[:3, :3].T
+                turn[:3, :3] = so3_exp((np.radians(sign * float(a)) * P[:3, axis])[None])[0]  # about W's axis
                 turn[:3, 3] = P[:3, 3] - turn[:3, :3] @ P[:3, 3]
                 out.append(turn @ X)
     return out

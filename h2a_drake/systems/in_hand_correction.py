@@ -29,8 +29,9 @@ hangs and where it may swing to on the way, so that it keeps off what it would h
 it was to end, and the phases after it stand.
 
 When the tool fits the view but not where the hand holds it (it left the hand), the plan ends with the hold and
-the report says so (``lost``; the trial's failure reason then names it). When the tool is not seen well enough, the displacement is negligible, IK misses or the re-aimed phases do
-not plan, the plan stands as it was and the report says why. Each event's report is on ``corrections``.
+the report says so (``lost``; the trial's failure reason then names it). When the tool is not seen well enough,
+the displacement is negligible, IK misses or the re-aimed phases do not plan, the plan stands as it was and the
+report says why. Each event's report is on ``corrections``.
 The loops of :mod:`h2a_drake.hardware.run` build the diagram with the correction off (see there).
 
 .. pydrake_system::
@@ -330,48 +331,12 @@ class InHandCorrection(LeafSystem):
         if dp < p.min_translation and dr < p.min_rotation_deg and requests[seg].name not in p.second_look:
             return {**report, "reason": "negligible displacement"}, None
         delta_E = hand_displacement(X_WE_now, est.X_WO, X_exp)
-        q_hold = np.asarray(plan.phases[i].q[-1], float)
-        kto = p.planner
         if carry:
-            # Not re-aimed: the carry alone is planned again from the hold with the tool's cloud where it was
-            # measured (a swung bowl is carried over what it would have hit), to where it was to end; the
-            # phases after it stand (the tool settles on its target as planned: a bowl released tilted drops
-            # level onto the plate, where a plan with the tilted bowl would call its low rim into the table).
-            # First straight up by ``carry_raise_m`` with the tool where it hangs (a swung bowl's low rim is at
-            # the table), then the carry, clear of the tool where it hangs and where it will swing to on the way.
-            swept = swing_envelope(P_E, delta_E, p.carry_swing_margin_deg)
-            P_E = P_E @ delta_E[:3, :3].T + delta_E[:3, 3]
-            cache = WorldCache(cloud_points(self._scene.Eval(context)), objects, kto.world, kto.X_WBase(),
-                               robot=kto.robot)
-            r = requests[seg]
-            up = X_WE_now[None].repeat(p.carry_raise_steps, axis=0)
-            up[:, 2, 3] += np.linspace(0.0, p.carry_raise_m, p.carry_raise_steps + 1)[1:]
-            Q_up, _ = ik_dls(self._kin, up, np.repeat(q_hold[None], len(up), axis=0), iterations=80,
-                             joint_weights=self._kin.joint_weights)
-            e, _ = pose_error(self._kin.tcp_pose(Q_up), up)
-            if np.linalg.norm(e[:, 3:], axis=1).max() > p.approach_tolerance_m:
-                return {**report, "reason": "IK misses the raise before the re-planned carry"}, None
-            raise_ = dc.replace(r, name=f"{r.name}{RAISE_SUFFIX}", kind="interaction",
-                                waypoints=np.vstack([q_hold[None], Q_up]), fallback=None)
-            free = r if r.kind == "free" else (r.fallback or dc.replace(r, kind="free", waypoints=r.waypoints[-1:]))
-            redone = plan_phases(cache, q_hold, [raise_], kto.trajopt, grasp={tool: P_E})
-            if redone.success:
-                carried = plan_phases(cache, Q_up[-1], [dc.replace(free, fallback=None)], kto.trajopt,
-                                      grasp={tool: swept})
-                redone = dc.replace(carried, phases=list(redone.phases) + list(carried.phases))
-            if not redone.success:
-                return {**report, "reason": f"the re-planned carry failed: {redone.reason}"}, None
-            name = r.name
-            after = i + 1
-            while after < len(plan.phases) and plan.phases[after].name in (name, f"{name}.approach"):
-                after += 1
-            end_old = np.asarray(plan.phases[after - 1].q[-1], float)
-            end_new = np.asarray(redone.phases[-1].q[-1], float) if redone.phases else q_hold
-            if np.max(np.abs(end_new - end_old)) > 1e-6:
-                return {**report, "reason": "the re-planned carry ends elsewhere than the planned one"}, None
-            spliced = with_holds(dc.replace(plan, phases=list(plan.phases[:i + 1]) + list(redone.phases)
-                                            + list(plan.phases[after:])), requests, p.dwell_s, p.looks)
-            held[tool] = (delta_E @ X_EO, P_E)
+            spliced, why = self._replan_carry(context, plan, i, requests[seg], X_WE_now, P_E, delta_E, objects)
+            if spliced is None:
+                return {**report, "reason": why}, None
+            held[tool] = (delta_E @ X_EO, P_E @ delta_E[:3, :3].T + delta_E[:3, 3])
+            spliced = with_holds(spliced, requests, p.dwell_s, p.looks)
             return {**report, "corrected": True, "reason": "ok"}, dc.replace(s, plan=spliced, requests=requests,
                                                                               held=held)
         aim = delta_E
@@ -411,11 +376,13 @@ class InHandCorrection(LeafSystem):
         # The hold's configuration starts the segment's path: the step onto the re-aimed waypoints is planned
         # in the segment's world (where the tool may near its target), not as a free-space approach in which
         # the target is an obstacle (after a second look the mug is a few cm from the branch).
+        q_hold = np.asarray(plan.phases[i].q[-1], float)
         head = aimed[0]
         aimed[0] = dc.replace(head, waypoints=np.vstack([q_hold[None], head.waypoints]),
                               robot_check_until=None if head.robot_check_until is None else head.robot_check_until + 1)
         # 3. Plan them and the rest from the hold, the tool riding where it was measured.
         P_E = P_E @ delta_E[:3, :3].T + delta_E[:3, 3]
+        kto = p.planner
         cache = WorldCache(cloud_points(self._scene.Eval(context)), objects, kto.world, kto.X_WBase(), robot=kto.robot)
         rest = plan_phases(cache, q_hold, aimed + list(requests[end:]), kto.trajopt, grasp={tool: P_E})
         if not rest.success:
@@ -425,6 +392,47 @@ class InHandCorrection(LeafSystem):
                              p.dwell_s, p.looks)
         held[tool] = (delta_E @ X_EO, P_E)
         return {**report, "corrected": True, "reason": "ok"}, dc.replace(s, plan=spliced, requests=requests, held=held)
+
+    def _replan_carry(self, context, plan: PlanResult, i: int, r, X_WE_now: np.ndarray, P_E: np.ndarray,
+                      delta_E: np.ndarray, objects: dict) -> tuple[PlanResult | None, str]:
+        """``plan`` with the carry ``r`` after hold ``i`` planned again from the hold, or (None, why not).
+
+        Nothing is re-aimed. First straight up by ``carry_raise_m`` with the tool's cloud where it was measured
+        (a swung bowl's low rim is at the table), then to where the carry was to end, clear of the tool where it
+        hangs and where it may swing to on the way (:func:`~h2a_drake.planning.in_hand.swing_envelope`). The
+        phases after the carry stand: the tool settles on its target as planned (a bowl released tilted drops
+        level onto the plate, where a plan with the tilted bowl would call its low rim into the table)."""
+        from h2a_drake.planning.kinematics import ik_dls, pose_error
+        from h2a_drake.planning.phases import WorldCache, plan_phases
+
+        p, kto = self._params, self._params.planner
+        q_hold = np.asarray(plan.phases[i].q[-1], float)
+        up = X_WE_now[None].repeat(p.carry_raise_steps, axis=0)
+        up[:, 2, 3] += np.linspace(0.0, p.carry_raise_m, p.carry_raise_steps + 1)[1:]
+        Q_up, _ = ik_dls(self._kin, up, np.repeat(q_hold[None], len(up), axis=0), iterations=80,
+                         joint_weights=self._kin.joint_weights)
+        e, _ = pose_error(self._kin.tcp_pose(Q_up), up)
+        if np.linalg.norm(e[:, 3:], axis=1).max() > p.approach_tolerance_m:
+            return None, "IK misses the raise before the re-planned carry"
+        cache = WorldCache(cloud_points(self._scene.Eval(context)), objects, kto.world, kto.X_WBase(),
+                           robot=kto.robot)
+        raise_ = dc.replace(r, name=f"{r.name}{RAISE_SUFFIX}", kind="interaction",
+                            waypoints=np.vstack([q_hold[None], Q_up]), fallback=None)
+        redone = plan_phases(cache, q_hold, [raise_], kto.trajopt,
+                             grasp={r.attached: P_E @ delta_E[:3, :3].T + delta_E[:3, 3]})
+        if redone.success:
+            free = r if r.kind == "free" else (r.fallback or dc.replace(r, kind="free", waypoints=r.waypoints[-1:]))
+            carried = plan_phases(cache, Q_up[-1], [dc.replace(free, fallback=None)], kto.trajopt,
+                                  grasp={r.attached: swing_envelope(P_E, delta_E, p.carry_swing_margin_deg)})
+            redone = dc.replace(carried, phases=list(redone.phases) + list(carried.phases))
+        if not redone.success:
+            return None, f"the re-planned carry failed: {redone.reason}"
+        after = i + 1
+        while after < len(plan.phases) and plan.phases[after].name in (r.name, f"{r.name}.approach"):
+            after += 1
+        if np.max(np.abs(np.asarray(redone.phases[-1].q[-1], float) - plan.phases[after - 1].q[-1])) > 1e-6:
+            return None, "the re-planned carry ends elsewhere than the planned one"
+        return dc.replace(plan, phases=list(plan.phases[:i + 1]) + list(redone.phases) + list(plan.phases[after:])), ""
 
     def _split_for_second_look(self, aimed: list) -> list:
         """The first re-aimed request, if it is a segment named in ``second_look``, in two: up to the last
