@@ -135,7 +135,7 @@ def test_a_bowl_swung_40_degrees_about_its_rim_pinch_is_found_from_the_swing_sta
     X_true = turn @ X_exp
     X_true[:3, 3] += [0.002, 0.0, -0.003]  # and slipped a little at the pinch
     view = visible_view(dense @ X_true[:3, :3].T + X_true[:3, 3], np.array([1.4, 0.3, 0.8]), rng)
-    swing = InHandParams(max_translation=None, max_rotation_deg=60.0, max_pivot_gap=0.02,
+    swing = InHandParams(max_translation=None, max_rotation_deg=60.0,
                          swing_hypotheses_deg=(20.0, 40.0))
     est = estimate_held_pose(view, model, X_exp, params=swing, symmetry_axis_O=[0.0, 0.0, 1.0], X_W_pivot=X_WE)
     assert est.ok, est.reason

@@ -49,7 +49,9 @@ class InHandParams:
     #: in the measured pose than in the expected one, m (None: not bounded). A pinched tool swings about the
     #: pinch: its origin may move far (and a symmetric tool's twist is not measured, which moves the pinch
     #: round its rim), but the pinch stays on its surface.
-    max_pivot_gap: float | None = 0.02
+    #: 4 cm: a mug that slid 2.1 cm along TIAGo's wide pads was still held (HangMugTree S1 seed 103); a bowl
+    #: never lifted had the pinch 5.2 cm off it (PrepareTable S2 seed 101).
+    max_pivot_gap: float | None = 0.04
     #: Turns (deg) about the pivot's x and y axes, each sign, tried as ICP starts besides the expected pose;
     #: the best fit wins. A wide bowl pinched by its rim swings 20–50° about the pinch as it is lifted,
     #: beyond what ICP from the expected pose converges to.

@@ -93,7 +93,7 @@ class InHandCorrectionParams:
     #: and bounded by whether the pinch is still on the tool, not by how far its origin moved (a bowl pinched by
     #: its rim swings 20–50° about the pinch as it is lifted; its far rim drops 5–8 cm).
     carry_estimate: InHandParams = dc.field(default_factory=lambda: InHandParams(
-        max_translation=None, max_rotation_deg=60.0, max_pivot_gap=0.02, swing_hypotheses_deg=(20.0, 40.0)))
+        max_translation=None, max_rotation_deg=60.0, swing_hypotheses_deg=(20.0, 40.0)))
     #: The carry after such a look is planned clear of the tool swung this much further than measured, about
     #: the measured swing's axis (deg; see :func:`~h2a_drake.planning.in_hand.swing_envelope`).
     carry_swing_margin_deg: float = 15.0

@@ -226,10 +226,12 @@ def test_a_look_before_the_carry_plans_the_carry_again_with_the_tool_where_it_ha
 
 
 def test_a_mug_that_left_the_hand_stops_the_plan_at_the_hold(setup):
-    # The mug seen 6 cm below where the hand holds it (it slid out of the pinch), the same turn.
+    # The mug seen 6 cm farther out along the hand's approach axis than where the hand holds it (it slid out of
+    # the pinch), the same turn.
     inputs = dict(setup["inputs"])
+    X_hold = setup["kin"].tcp_pose(setup["plan"].phases[0].q[-1:])[0]
     X_low = setup["X_WO_true"].copy()
-    X_low[2, 3] -= 0.06
+    X_low[:3, 3] += 0.06 * X_hold[:3, 2]
     dense = sample_points("mug", 40000, seed=3)
     X_WC = _look_at(X_low[:3, 3] + [0.5, 0.35, 0.35], X_low[:3, 3])
     inputs["camera0.depth_image"] = _depth_image(dense @ X_low[:3, :3].T + X_low[:3, 3], X_WC)
