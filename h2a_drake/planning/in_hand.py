@@ -159,12 +159,14 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
 
     P = P[np.all(np.isfinite(P), axis=1)]
     starts = swing_starts(X_exp, X_W_pivot, p.swing_hypotheses_deg)
-    # Only the neighbourhood of the object where it may be (its model's bounding sphere at each start, grown
-    # by the crop distance).
+    # Only the neighbourhood of the object where it may be: one sphere around its model's bounding spheres at
+    # the starts, grown by the crop distance (the distance to the starts' models below keeps only what is near
+    # one of them; a sphere per start would need an (N, starts) array over the cameras' whole cloud).
     c_O = M.mean(axis=0)
-    radius = np.linalg.norm(M - c_O, axis=1).max() + p.crop_distance
     centres = np.array([X[:3, :3] @ c_O + X[:3, 3] for X in starts])
-    P = P[(np.linalg.norm(P[:, None] - centres[None], axis=2) <= radius).any(axis=1)]
+    centre = centres.mean(axis=0)
+    radius = np.linalg.norm(M - c_O, axis=1).max() + p.crop_distance + np.linalg.norm(centres - centre, axis=1).max()
+    P = P[np.linalg.norm(P - centre, axis=1) <= radius]
     P, _ = voxel_downsample(P, p.voxel)
     if robot_spheres is not None and len(P):
         P = P[self_filter(P, robot_spheres[0], robot_spheres[1], p.self_filter_margin)]
@@ -207,7 +209,7 @@ def estimate_held_pose(points_W: np.ndarray, model_points_O: np.ndarray, X_WO_ex
     gap = 0.0
     if X_W_pivot is not None:
         o_W = np.asarray(X_W_pivot, float)[:3, 3]
-        o_meas, o_exp = (np.linalg.inv(X)[:3, :3] @ o_W + np.linalg.inv(X)[:3, 3] for X in (X_WO, X_exp))
+        o_meas, o_exp = ((o_W - X[:3, 3]) @ X[:3, :3] for X in (X_WO, X_exp))  # the pinch in O
         gap = float(tree_M.query(o_meas)[0] - tree_M.query(o_exp)[0])
     if frac < p.min_inlier_fraction:
         est.ok, est.reason = False, f"only {100 * frac:.0f} % of {len(P)} points fit the model within " \
