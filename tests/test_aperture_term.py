@@ -13,7 +13,8 @@ from pydrake.math import RigidTransform
 from h2a_drake.assets.objects import object_info
 from h2a_drake.planning.assembly import AGENT_OBJECT, OBJECT_OBJECT
 from h2a_drake.solvers.privileged_hang_mug_tree import hole_middle_x
-from h2a_drake.steering.compose import ApertureTermParams, aperture_miss
+from h2a_drake.steering.compose import (ApertureTermParams, aperture_insertion, aperture_miss, aperture_snap,
+                                        shifted_clearance, snap_shifts)
 from h2a_drake.tasks import get_task
 from h2a_drake.tasks.base import Aperture
 from h2a_drake.tasks.hang_mug_tree import Threading, branch_threading, handle_aperture
@@ -37,12 +38,12 @@ def _rod(x: float, z: float, radius=0.0045, length=0.2, n=4000) -> np.ndarray:
 
 def _assembly(body_ends: list, X_W_body0: np.ndarray, X_W_cloud0: np.ndarray):
     """The mug's agent–object then object–object segment, ending with its body at each of ``body_ends``
-    (one particle each; the segment moves straight down onto it)."""
+    (one particle each; the segment slides onto it along the test's branch from beyond its tip)."""
     X_AE = _pose([0.0, 0.0, 0.12])
     paths = []
     for B_end in body_ends:
         A_end = B_end @ np.linalg.inv(X_W_body0) @ X_W_cloud0  # the cloud frame where the body ends at B_end
-        paths.append(np.stack([_pose([0, 0, 0.1 * (1 - s)]) @ A_end for s in np.linspace(0, 1, H)]))
+        paths.append(np.stack([_pose([0.0, 0.15 * (1 - s), 0.0]) @ A_end for s in np.linspace(0, 1, H)]))
     X_WA = np.stack(paths)
     X_WE = X_WA @ X_AE
     M = len(body_ends)
@@ -106,6 +107,110 @@ def test_a_branch_through_the_handle_passes_one_beside_it_through_its_ring_or_it
                 for B in cases.values()]
     assert threaded == [True, True, False, True, False, False]
     assert isinstance(branch_threading(RigidTransform(B_on), RigidTransform(), info, tree_info, 0), Threading)
+
+
+def test_the_snap_moves_a_hang_rigidly_to_where_the_branch_has_room_in_the_hole():
+    """Γ's aperture snap: each hang moves, in the handle's plane, to where it passes with the most clearance."""
+    info = object_info("mug")
+    rod_x, rod_z = 0.60, 0.30
+    tree = _rod(rod_x, rod_z)
+    q = handle_rest_point(info, 0.0045, (0.0, 1.0, 0.0))
+    B_on = _pose([rod_x - q[0], 0.02, rod_z - q[2]])  # resting on the top of the hole
+    cases = {"on": B_on, "through the hole and the wall": _pose([0.015, 0, 0]) @ B_on,
+             "on the ring": _pose([0, 0, -0.012]) @ B_on, "past the tip": _pose([0, 0.2, 0]) @ B_on}
+    X_W_body0, X_W_cloud0 = _pose([0.4, 0.2, 0.0]), _pose([0.41, 0.2, 0.012])
+    X_AcA = np.linalg.inv(X_W_cloud0) @ X_W_body0
+    down = np.stack([_pose([0, 0, 0.1 * (1 - s)]) for s in np.linspace(0, 1, H)])
+    X_BA = np.stack([down @ (B @ np.linalg.inv(X_AcA)) for B in cases.values()])  # tree cloud frame = W
+    ap, params = handle_aperture("mug"), ApertureTermParams()
+    moved, snap = aperture_snap(X_BA, tree, np.eye(4), X_AcA, ap, params)
+    length, clearance = dict(zip(cases, snap.length)), dict(zip(cases, snap.clearance))
+    assert 0.008 <= length["through the hole and the wall"] <= 0.03 and 0.0 < length["on the ring"] <= 0.03
+    assert length["past the tip"] == 0.0 and clearance["past the tip"] == -np.inf  # nothing within reach
+    # the three that can thread end with the branch's points >= 5.5 mm from the hole's edge (its middle: the
+    # hole is 2.3 cm across between the body and the ring, the branch 9 mm thick)
+    assert all(clearance[k] >= 0.0055 for k in ("on", "through the hole and the wall", "on the ring"))
+    ends = [X_BA_m[-1] @ X_AcA for X_BA_m in moved]
+    assert abs(ends[0][0, 3] - ends[1][0, 3]) <= 0.002  # across the hole: the same middle, from either side
+    shift = moved[..., :3, 3] - X_BA[..., :3, 3]
+    assert np.allclose(moved[..., :3, :3], X_BA[..., :3, :3]) and np.allclose(shift, shift[:, :1])  # rigid
+    assert np.allclose(shift[3], 0.0) and np.allclose(shift[:, :, 1], 0.0)  # in the handle's plane (axis y)
+    miss = aperture_miss(_assembly(ends, X_W_body0, X_W_cloud0), {"mug": np.zeros((0, 3)), "tree": tree},
+                         {"mug": X_W_cloud0, "tree": np.eye(4)}, {"mug": X_W_body0, "tree": np.eye(4)},
+                         {"hang": ap}, params)
+    assert miss.tolist() == [0.0, 0.0, 0.0, 1.0]
+    # snap_radius 0: judged where the prior put it, never moved ("on" passes, the branch nearer the ring)
+    off, judged = aperture_snap(X_BA, tree, np.eye(4), X_AcA, ap, ApertureTermParams(snap_radius=0.0))
+    assert np.array_equal(off, X_BA) and not judged.length.any()
+    assert 0.0 < judged.clearance[0] < clearance["on"] and np.all(judged.clearance[1:] == -np.inf)
+    D = snap_shifts(ap, 0.03, 0.004)
+    assert np.allclose(D[0], 0.0) and np.all(np.diff(np.linalg.norm(D, axis=1)) >= -1e-12)
+    assert np.allclose(D @ np.asarray(ap.axis), 0.0) and np.linalg.norm(D, axis=1).max() <= 0.03 + 1e-9
+
+
+def test_the_insertion_slides_the_handle_onto_the_branch_from_its_tip_along_the_branch():
+    """Γ's way in (aperture_insertion): the hang's last waypoints slide the mug along the branch through its
+    handle, from beyond the branch's nearer end, whatever way the prior's path came (here straight down,
+    through the branch)."""
+    info = object_info("mug")
+    q = handle_rest_point(info, 0.0045, (0.0, 1.0, 0.0))
+    params = ApertureTermParams()
+    L = params.insert_waypoints
+    X_AcA = np.eye(4)
+
+    def hang(tree, B_end):
+        down = np.stack([_pose([0, 0, 0.1 * (1 - s)]) for s in np.linspace(0, 1, H)])
+        X_BA = (down @ B_end)[None]
+        return X_BA, *aperture_insertion(X_BA, tree, np.eye(4), X_AcA, handle_aperture("mug"), params)
+
+    # A branch along y from y = -0.1 to 0.1, the handle on it at y = 0.02: its tip 8 cm away, its root 12.
+    B_on = _pose([0.6 - q[0], 0.02, 0.3 - q[2]])
+    X_BA, moved, (depth,) = hang(_rod(0.6, 0.3), B_on)
+    ring = moved[0, :, :3, 3] + np.asarray(info.handle_center)  # the ring's centre (the mug is not turned)
+    assert np.allclose(moved[0, :H - L], X_BA[0, :H - L]) and np.allclose(moved[0, -1], X_BA[0, -1])
+    assert np.allclose(moved[0, H - L:, :3, :3], X_BA[0, -1, :3, :3])  # turned as at the end
+    slide = ring[H - L:] - ring[-1]
+    assert np.allclose(slide[:, [0, 2]], 0.0, atol=1e-3)  # along the branch only
+    assert np.all(np.diff(slide[:, 1]) < 0) and np.linalg.norm(slide[0]) == pytest.approx(depth, abs=1e-9)
+    # from beyond the tip (8 cm of branch + the slab's 1 cm + the 2 cm margin; the points end 1-2 mm short)
+    assert 0.105 <= depth <= 0.112
+
+    # A branch 15 deg off the handle's axis: the slide follows the branch, not the axis.
+    yaw = np.radians(15.0)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    hole = np.array([0.6, 0.02, 0.3])
+    oblique = (_rod(0.6, 0.3) - hole) @ R.T + hole
+    _, moved, (depth,) = hang(oblique, B_on)
+    way = moved[0, H - L, :3, 3] - moved[0, -1, :3, 3]
+    assert np.degrees(np.arccos(abs(way @ (R @ [0, 1, 0])) / np.linalg.norm(way))) < 3.0
+
+    # A branch running 30 cm on either side: no slide within insert_max, the path as the prior drew it.
+    long_rod = _rod(0.6, 0.3, length=0.6, n=12000) + [0.0, -0.2, 0.0]
+    X_BA, moved, (depth,) = hang(long_rod, B_on)
+    assert np.isnan(depth) and np.array_equal(moved, X_BA)
+
+
+def test_the_snaps_batched_pass_agrees_with_the_apertures_own_tests():
+    """shifted_clearance (float32, shifts batched) passes exactly where Aperture.classify and in_body say the
+    aperture term passes, for random branch-like clouds about the handle and random shifts."""
+    ap, params = handle_aperture("mug"), ApertureTermParams()
+    rng = np.random.default_rng(3)
+    centre = np.asarray(ap.center)
+    # 40 clouds: a short rod along the handle's axis through a random point near the hole (some in the ring's
+    # tube or the body), 60 points each
+    P = []
+    for _ in range(40):
+        p0 = centre + rng.uniform([-0.035, 0.0, -0.035], [0.03, 0.0, 0.035])
+        t, a = rng.uniform(-0.03, 0.03, 60), rng.uniform(0, 2 * np.pi, 60)
+        P.append(p0 + np.c_[0.0045 * np.cos(a), t, 0.0045 * np.sin(a)])
+    P = np.stack(P)
+    D = snap_shifts(ap, 0.02, 0.005)
+    got = np.isfinite(shifted_clearance(ap, P, D, params))  # (40, G)
+    moved = P[:, None] - D[None, :, None]
+    inside, rim = ap.classify(moved, params.tolerance)
+    want = (inside.sum(-1) >= params.points_for_pass) & ~(rim | ap.in_body(moved, params.tolerance)).any(-1)
+    assert 0.05 < want.mean() < 0.95  # both kinds occur
+    assert (got == want).mean() >= 0.999  # float32 against float64 at the tests' edges
 
 
 def test_no_target_points_is_a_miss_and_only_named_segments_count():

@@ -108,19 +108,33 @@ class CompositionProblem:
 
     def segments(self, x0s) -> tuple[list[Segment], list]:
         """Decoded priors' samples -> Γ segments (in cloud frames) and the per-phase hand widths."""
-        segments, widths = [], []
+        return self._segments(x0s)[:2]
+
+    def _segments(self, x0s) -> tuple[list[Segment], list, dict]:
+        """... and {phase name: :class:`Snap`} for the segments :func:`aperture_snap` moved."""
+        segments, widths, snaps = [], [], {}
+        moved = set()  # objects an earlier segment moved: their observed points are not where they end up
         for ph, prior, x0 in zip(self.phases, self.priors, x0s):
             out = prior.decode(x0)
             poses = np.asarray(out.poses, float)
+            X_AcA = np.linalg.inv(self.X_W_cloud[ph.tool]) @ self.X_W_body[ph.tool]
             if ph.kind == AGENT_OBJECT:
-                X_AcA = np.linalg.inv(self.X_W_cloud[ph.tool]) @ self.X_W_body[ph.tool]
                 poses = X_AcA[None, None] @ poses
+            elif ph.aperture is not None and self.object_clouds and ph.target not in moved:
+                Q = self.object_clouds.get(ph.target, np.zeros((0, 3)))
+                poses, snaps[ph.name] = aperture_snap(poses, Q, self.X_W_cloud[ph.target], X_AcA, ph.aperture,
+                                                      self.aperture)
+                if self.aperture.insert_waypoints > 0:
+                    poses, _ = aperture_insertion(poses, Q, self.X_W_cloud[ph.target], X_AcA, ph.aperture,
+                                                  self.aperture)
+            if ph.kind == OBJECT_OBJECT:
+                moved.add(ph.tool)
             segments.append(Segment(ph.name, ph.kind, ph.tool, poses, ph.target))
             widths.append(None if out.width is None else np.asarray(out.width, float))
-        return segments, widths
+        return segments, widths, snaps
 
     def evaluate(self, x0s) -> tuple[Assembly, Scores]:
-        segments, _ = self.segments(x0s)
+        segments, _, snaps = self._segments(x0s)
         assembly = assemble(segments, self.X_W_cloud, self.kin, self.q_start, self.assembly_params)
         sp = self.score_params
         tails = settling_tails(assembly, self.X_W_cloud, self.object_clouds, sp.settle_distance, sp.settle_waypoints)
@@ -143,6 +157,16 @@ class CompositionProblem:
                 scores.terms["aperture"] = miss
                 scores.weights["aperture"] = self.aperture.weight
                 scores.total = scores.total + self.aperture.weight * miss
+                if snaps:  # how far the snap moved the hang, and how much room its branch has in the hole
+                    p = self.aperture
+                    length = np.mean([v.length for v in snaps.values()], axis=0)
+                    short = np.mean([np.clip(1.0 - v.clearance / p.clearance_wanted, 0.0, 1.0)
+                                     for v in snaps.values()], axis=0)  # 1 where nothing passes (miss says so)
+                    for key, value, weight in (("aperture_snap", length / max(p.snap_radius, 1e-9), p.snap_weight),
+                                               ("aperture_clearance", short, p.clearance_weight)):
+                        scores.terms[key] = value
+                        scores.weights[key] = weight
+                        scores.total = scores.total + weight * value
         pours = {ph.name: ph.pour_tilt_deg for ph in self.phases if ph.pour_tilt_deg is not None}
         if pours:
             miss = pour_miss(assembly, self.X_W_cloud, pours, self.pour)
@@ -514,6 +538,28 @@ class ApertureTermParams:
     weight: float = 1.0
     points_for_pass: float = 3.0
     tolerance: float = 0.003  # m beyond the opening's edge before a point counts as on the rim (5 mm cells)
+    #: The snap (:func:`aperture_snap`, part of Γ): each particle's segment moves rigidly, in the opening's
+    #: plane, up to ``snap_radius`` (m; 0: only judged, never moved) on a grid of ``snap_step``, to where
+    #: its end passes with the most clearance less ``snap_length_cost`` per metre moved. S then costs the
+    #: move (``snap_weight`` for the full radius: a shift the prior did not propose is trusted less than none)
+    #: and a clearance short of ``clearance_wanted`` (``clearance_weight`` at none: a branch against the
+    #: ring's edge).
+    snap_radius: float = 0.03
+    snap_step: float = 0.005
+    snap_length_cost: float = 0.1
+    snap_weight: float = 0.2
+    clearance_wanted: float = 0.005
+    clearance_weight: float = 0.3
+    #: The way in (:func:`aperture_insertion`, part of Γ after the snap): the segment's last
+    #: ``insert_waypoints`` (0: as the prior drew them) slide the tool straight onto its end along the line
+    #: of the target's points through the opening (fitted to those within ``insert_fit_length`` of it), from
+    #: beyond where they end (a gap of ``insert_gap``: a branch's tip) plus ``insert_margin``; none where
+    #: that is farther than ``insert_max``.
+    insert_waypoints: int = 6
+    insert_gap: float = 0.02
+    insert_margin: float = 0.02
+    insert_max: float = 0.15
+    insert_fit_length: float = 0.06  # m either side of the opening of the points the line is fitted to
 
 
 def aperture_miss(assembly: Assembly, object_clouds: dict, X_W_cloud: dict, X_W_body: dict, apertures: dict,
@@ -543,6 +589,234 @@ def aperture_miss(assembly: Assembly, object_clouds: dict, X_W_cloud: dict, X_W_
             total += np.clip(miss, 0.0, 1.0)
             n += 1
     return total / max(n, 1)
+
+
+#: Where :func:`_kept` parks the points it pads with: far from any opening.
+_FAR = 1.0e3
+
+
+def _body_sphere(aperture) -> tuple[np.ndarray, float]:
+    """Centre and radius of a sphere round the tool's body cylinder (radius 0: no body)."""
+    h = 0.5 * aperture.body_height
+    return np.array([0.0, 0.0, h]), float(np.hypot(aperture.body_radius, h)) if aperture.body_radius > 0 else 0.0
+
+
+def _kept(keep: np.ndarray, *Ps: np.ndarray) -> list[np.ndarray]:
+    """(M,N) bool and (M,N,3) point arrays → (M,K,3) float32 each: each particle's kept points, K the most any
+    particle keeps (at least 1), the rest padded with points at :data:`_FAR` (outside every test)."""
+    slot = np.cumsum(keep, axis=1) - 1  # where each kept point goes
+    K = max(int(slot[:, -1].max(initial=-1)) + 1, 1) if keep.shape[1] else 1
+    rows, cols = np.nonzero(keep)
+    out = []
+    for P in Ps:
+        packed = np.full((keep.shape[0], K, 3), _FAR, dtype=np.float32)
+        packed[rows, slot[rows, cols]] = P[rows, cols]
+        out.append(packed)
+    return out
+
+
+def _norm3(x: np.ndarray) -> np.ndarray:
+    """(..., 3) → (...,) Euclidean norms (numpy's reduction over a last axis of 3 is several times slower)."""
+    return np.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2 + x[..., 2] ** 2)
+
+
+def _in_body(aperture, P: np.ndarray, tol: float) -> np.ndarray:
+    """:meth:`~h2a_drake.tasks.base.Aperture.in_body` on float32 arrays."""
+    return (((P[..., 0] ** 2 + P[..., 1] ** 2) <= (aperture.body_radius - tol) ** 2)
+            & (P[..., 2] >= tol) & (P[..., 2] <= aperture.body_height - tol))
+
+
+def shifted_clearance(aperture, P: np.ndarray, D: np.ndarray, params: ApertureTermParams,
+                      P_body: np.ndarray | None = None) -> np.ndarray:
+    """(M, K, 3) target points in the tool's body frame and (G, 3) shifts of the tool in the opening's plane
+    (or (M, G, 3), each particle's own) → (M, G): how far (m) the target's points in the opening stay from
+    its edge (the ring's inner edge, and the body's side of a half ring) with the tool moved by each shift,
+    or −inf where the aperture term would not pass there (fewer than ``points_for_pass`` in the opening, or
+    any on its rim or in the tool's body; the same tests as :meth:`~h2a_drake.tasks.base.Aperture.classify`
+    and ``in_body``). ``P_body``: the points tested against the body (default ``P``).
+
+    A shift in the plane leaves each point's height along the axis, so the slab test is made once; the rest
+    runs in float32 on (M, G, K) arrays."""
+    f32 = np.float32
+    P = np.asarray(P, f32)
+    D = np.asarray(D, f32)
+    D = D[None] if D.ndim == 2 else D  # (1 or M, G, 3)
+    c, n = np.asarray(aperture.center, f32), np.asarray(aperture.axis, f32)
+    rel = P - c
+    slab = np.abs(rel @ n) <= aperture.half_thickness  # (M,K), shift-invariant
+    rel_in = rel - (rel @ n)[..., None] * n  # in the plane
+    off = rel_in[:, None] - D[:, :, None]  # (M,G,K,3): the point from the moved opening's centre
+    r2 = (off * off).sum(axis=-1)
+    tol, r = params.tolerance, aperture.radius
+    open_side = slab[:, None]
+    edge_side = None
+    if aperture.side is not None:
+        edge_side = off @ np.asarray(aperture.side, f32) - f32(aperture.side_offset)
+        open_side = open_side & (edge_side >= 0.0)
+    inside = open_side & (r2 <= r * r)
+    blocked = (open_side & (r2 >= (r + tol) ** 2) & (r2 <= (r + aperture.rim) ** 2)).any(axis=-1)
+    if aperture.body_radius > 0.0:
+        Pb = P if P_body is None else np.asarray(P_body, f32)
+        blocked |= _in_body(aperture, Pb[:, None] - D[:, :, None], tol).any(axis=-1)
+    edge = r - np.sqrt(r2)
+    if edge_side is not None:
+        edge = np.minimum(edge, edge_side)
+    clearance = np.where(inside, edge, np.inf).min(axis=-1)
+    ok = (inside.sum(axis=-1) >= params.points_for_pass) & ~blocked
+    return np.where(ok, clearance, -np.inf).astype(float)
+
+
+def _plane_basis(aperture) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the opening's plane."""
+    n = np.asarray(aperture.axis, float)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
+def snap_shifts(aperture, radius: float, step: float) -> np.ndarray:
+    """(G, 3) shifts of the tool in its body frame, in the opening's plane, within ``radius`` on a grid of
+    ``step``, smallest first (the first is zero)."""
+    u, v = _plane_basis(aperture)
+    n_steps = int(np.floor(radius / step + 1e-9)) if step > 0.0 else 0
+    g = step * np.arange(-n_steps, n_steps + 1)  # through zero
+    a, b = (x.reshape(-1) for x in np.meshgrid(g, g, indexing="ij"))
+    keep = np.hypot(a, b) <= radius + 1e-9
+    D = a[keep, None] * u + b[keep, None] * v
+    return D[np.argsort(np.linalg.norm(D, axis=1), kind="stable")]
+
+
+@dc.dataclass
+class Snap:
+    """What :func:`aperture_snap` did to each of M particles."""
+
+    length: np.ndarray  # (M,) m the segment was moved (0 where it passed best unmoved or where nothing passes)
+    clearance: np.ndarray  # (M,) m of the target's points from the opening's edge, as moved (−inf: no pass)
+
+
+def aperture_snap(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_AcA: np.ndarray, aperture,
+                  params: ApertureTermParams) -> tuple[np.ndarray, Snap]:
+    """Moves each particle's object–object segment rigidly to where its end threads the opening best.
+
+    ``X_BA`` (M,H,4,4): the tool's cloud frame in the target's; ``Q_W`` (N,3) the target's observed points;
+    ``X_WBc`` the target's cloud frame; ``X_AcA`` the tool's body in its cloud frame. Of the shifts of
+    :func:`snap_shifts` (in the opening's plane, up to ``snap_radius``), each particle takes the one whose end
+    passes the aperture term with the most clearance (:func:`shifted_clearance`) less ``snap_length_cost``
+    per metre moved, and all its waypoints move by it (a rigid move keeps the approach's shape about the
+    target); nothing moves where no shift passes.
+
+    Why: the hang's object–object prior ends its samples within 2-3 cm of a branch more often than it
+    threads the handle's 2.5 cm hole (HangMugTree S2 seeds 102 and 103, 64 unsteered samples: 0 and 3 %
+    threaded, 6 and 14 % within a 2 cm shift), so steering's potential was flat for all but a few particles
+    and, after the first resamplings on the grasp's and IK's terms, it had none left near a branch; and a
+    hang that passes with its branch against the ring's inner edge (S2 seed 103: the branch axis 2.06 cm
+    from the ring's centre of a 2.5 cm hole) meets the ring on the way and stops short of the branch."""
+    X_BA = np.asarray(X_BA, float)
+    M = X_BA.shape[0]
+    X_WT = np.asarray(X_WBc, float) @ X_BA[:, -1] @ np.asarray(X_AcA, float)  # the tool's body at the end
+    X_TW = np.linalg.inv(X_WT)
+    Q = np.asarray(Q_W, float).reshape(-1, 3)
+    if not len(Q):
+        return X_BA, Snap(np.zeros(M), np.full(M, -np.inf))
+    P = Q[None] @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]  # (M,N,3)
+    # what any shift's tests can look at: the slab's points near the opening, and the points near the body
+    R = max(params.snap_radius, 0.0)
+    c, n = np.asarray(aperture.center, float), np.asarray(aperture.axis, float)
+    along = (P - c) @ n
+    near_ring = (np.abs(along) <= aperture.half_thickness) & (
+        _norm3(P - c - along[..., None] * n) <= aperture.radius + aperture.rim + R)
+    (P_ring,) = _kept(near_ring, P)
+    body_c, body_r = _body_sphere(aperture)
+    (P_body,) = _kept(_norm3(P - body_c) <= body_r + R, P) if body_r > 0.0 else (P_ring,)
+    # Coarse to fine: a grid of twice the step over the disc, then the step's 3 x 3 about each particle's best.
+    u, v = _plane_basis(aperture)
+    fine = params.snap_step * np.array([[a, b] for a in (-1, 0, 1) for b in (-1, 0, 1)], float) @ np.stack([u, v])
+    best, shift_T = np.full(M, -np.inf), np.zeros((M, 3))
+    for stage in ("coarse", "fine"):
+        # (1,G,3) for all, or (M,9,3) about each particle's best (its moves beyond the radius not allowed)
+        D = snap_shifts(aperture, R, 2.0 * params.snap_step)[None] if stage == "coarse" else shift_T[:, None] + fine
+        value = shifted_clearance(aperture, P_ring, D, params, P_body) - \
+            params.snap_length_cost * np.linalg.norm(D, axis=-1)  # (M,G)
+        value = np.where(np.linalg.norm(D, axis=-1) <= R + 1e-9, value, -np.inf)
+        j = np.argmax(value, axis=1)
+        better = value[np.arange(M), j] > best
+        best = np.where(better, value[np.arange(M), j], best)
+        shift_T = np.where(better[:, None], np.broadcast_to(D, (M,) + D.shape[1:])[np.arange(M), j], shift_T)
+    # shift_T: (M,3) in the body frame; zero where nothing passed
+    shift_B = np.einsum("ji,mjk,mk->mi", np.asarray(X_WBc, float)[:3, :3], X_WT[:, :3, :3], shift_T)
+    out = X_BA.copy()
+    out[:, :, :3, 3] += shift_B[:, None]
+    length = np.linalg.norm(shift_T, axis=1)
+    return out, Snap(length, np.where(np.isfinite(best), best + params.snap_length_cost * length, -np.inf))
+
+
+def aperture_insertion(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_AcA: np.ndarray, aperture,
+                       params: ApertureTermParams) -> tuple[np.ndarray, np.ndarray]:
+    """Ends each particle's object–object segment with a straight slide along the target through its opening.
+
+    Arguments as :func:`aperture_snap`. At the segment's end, the target's points that pass through the
+    opening (within its radius of its axis and ``insert_fit_length`` along it) give the line the slide
+    follows (their principal axis: a branch's, which need not be the opening's axis: a mug hangs with the
+    branch oblique through its hole); they run out along it on either side, and where they end (the first
+    gap of ``insert_gap``: a branch's tip) plus the slab's half thickness and ``insert_margin`` is how far the
+    slide must start; the side where that is shorter is the way in. The last ``insert_waypoints`` waypoints
+    then move the tool, turned as at the end, from there onto the end in equal steps. Particles whose slide
+    would be longer than ``insert_max`` either way keep their waypoints. Returns the moved (M,H,4,4) and each
+    slide's length (m; NaN: none).
+
+    Why: the prior's hangs bring the handle onto the branch from the side as often as along it (HangMugTree
+    S2 seed 103: the branch's axis 6.7 → 2.0 cm from the ring's centre over two waypoints, half way along the
+    branch), and a closed ring can only take a branch by its tip: the mug met the branch 2 cm short of the
+    planned pose and fell when the hand opened."""
+    X_BA = np.asarray(X_BA, float)
+    M, H = X_BA.shape[:2]
+    L = min(int(params.insert_waypoints), H)
+    Q = np.asarray(Q_W, float).reshape(-1, 3)
+    if L < 2 or not len(Q):
+        return X_BA, np.full(M, np.nan)
+    X_WBc, X_AcA = np.asarray(X_WBc, float), np.asarray(X_AcA, float)
+    X_WT = X_WBc @ X_BA[:, -1] @ X_AcA  # the tool's body at the end
+    X_TW = np.linalg.inv(X_WT)
+    P = Q[None] @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]  # (M,N,3)
+    c, n = np.asarray(aperture.center, float), np.asarray(aperture.axis, float)
+    # The line (sliding along the opening's axis instead, a branch 15 deg off it leaves a 2.5 cm hole within
+    # 6 cm): the points through the hole, then twice those within half its radius of the line fitted to the
+    # last (a post or another branch among the first tilts the first fit).
+    e, origin = np.repeat(n[None], M, axis=0), np.repeat(c[None], M, axis=0)
+    for radius in (aperture.radius, 0.5 * aperture.radius, 0.5 * aperture.radius):
+        along = np.einsum("mni,mi->mn", P - origin[:, None], e)
+        off = _norm3(P - origin[:, None] - along[..., None] * e[:, None])
+        w = ((off <= radius) & (np.abs(along) <= params.insert_fit_length)).astype(float)
+        count = w.sum(axis=1)
+        mean = (w[..., None] * P).sum(axis=1) / np.maximum(count, 1.0)[:, None]
+        centred = P - mean[:, None]
+        _, vectors = np.linalg.eigh(np.swapaxes(centred * w[..., None], 1, 2) @ centred)
+        fit = vectors[..., -1] * np.sign(vectors[..., -1] @ n + 1e-12)[:, None]
+        good = count >= 3
+        e = np.where(good[:, None], fit, e)
+        origin = np.where(good[:, None], mean, origin)
+    along = np.einsum("mni,mi->mn", P - c, e)
+    in_cylinder = _norm3(P - c - along[..., None] * e[:, None]) <= aperture.radius
+    depth = np.full((2, M), np.inf)
+    for k, sign in enumerate((1.0, -1.0)):  # the tool comes from the sign·e side
+        a = np.where(in_cylinder & (sign * along > 0.0), sign * along, _FAR)
+        a = np.sort(np.concatenate([np.zeros((M, 1)), a], axis=1), axis=1)  # from the end's own slab outwards
+        gap = np.diff(a, axis=1) > params.insert_gap  # (M,N); the step to the padding is one too
+        first = np.argmax(gap, axis=1)  # where the points run out (the last point before the first gap)
+        ends = a[np.arange(M), first]
+        depth[k] = np.where(gap.any(axis=1), ends, np.inf) + aperture.half_thickness + params.insert_margin
+    side = np.argmin(depth, axis=0)
+    d = depth[side, np.arange(M)]
+    ok = d <= params.insert_max
+    sign = np.where(side == 0, 1.0, -1.0)
+    n_W = np.einsum("mij,mj->mi", X_WT[:, :3, :3], e)  # the way in, in W
+    f = np.linspace(1.0, 0.0, L)  # the share of the slide still to go at each of the last L waypoints
+    X_WTs = np.repeat(X_WT[:, None], L, axis=1)
+    X_WTs[..., :3, 3] += (sign * d)[:, None, None] * f[None, :, None] * n_W[:, None]
+    X_BAs = np.linalg.inv(X_WBc) @ X_WTs @ np.linalg.inv(X_AcA)
+    out = X_BA.copy()
+    out[ok, H - L:] = X_BAs[ok]
+    return out, np.where(ok, d, np.nan)
 
 
 @dc.dataclass
