@@ -190,6 +190,38 @@ def test_the_insertion_slides_the_handle_onto_the_branch_from_its_tip_along_the_
     assert np.isnan(depth) and np.array_equal(moved, X_BA)
 
 
+def test_the_composition_snaps_and_slides_only_a_segment_with_an_aperture_onto_an_unmoved_target():
+    """CompositionProblem's Γ segments: the hang (an aperture, a welded tree) is snapped and slid in; the same
+    segment without an aperture, or onto a target an earlier segment moved, is the prior's."""
+    from h2a_drake.steering.compose import CompositionProblem, InteractionPhase
+
+    info = object_info("mug")
+    q = handle_rest_point(info, 0.0045, (0.0, 1.0, 0.0))
+    B_near = _pose([0.6 - q[0] + 0.012, 0.02, 0.3 - q[2]])  # 1.2 cm into the mug's wall: a near miss
+    down = np.stack([_pose([0, 0, 0.1 * (1 - s)]) for s in np.linspace(0, 1, H)])
+    X_BA = (down @ B_near)[None]
+
+    class Prior:  # decodes every x0 to the same hang
+        def decode(self, x0):
+            return types.SimpleNamespace(poses=X_BA, width=None)
+
+    def segments(phases):
+        problem = CompositionProblem(phases, [Prior()] * len(phases), {"mug": np.eye(4), "tree": np.eye(4)},
+                                     {"mug": np.eye(4), "tree": np.eye(4)}, np.zeros(7), None, None, None,
+                                     object_clouds={"mug": np.zeros((0, 3)), "tree": _rod(0.6, 0.3)})
+        return [seg.X_rel for seg in problem.segments([None] * len(phases))[0]]
+
+    ap = handle_aperture("mug")
+    (hang,) = segments([InteractionPhase("hang", OBJECT_OBJECT, "mug", "tree", aperture=ap)])
+    (plain,) = segments([InteractionPhase("hang", OBJECT_OBJECT, "mug", "tree")])
+    _, after_move = segments([InteractionPhase("carry", OBJECT_OBJECT, "tree", "mug"),
+                              InteractionPhase("hang", OBJECT_OBJECT, "mug", "tree", aperture=ap)])
+    assert np.array_equal(plain, X_BA) and np.array_equal(after_move, X_BA)
+    assert 0.008 <= np.linalg.norm(hang[0, -1, :3, 3] - X_BA[0, -1, :3, 3]) <= 0.02  # snapped out of the wall
+    slide = hang[0, -ApertureTermParams().insert_waypoints:, :3, 3]
+    assert np.allclose(slide[:, [0, 2]], slide[-1, [0, 2]], atol=1e-3) and slide[0, 1] > slide[-1, 1] + 0.08
+
+
 def test_the_snaps_batched_pass_agrees_with_the_apertures_own_tests():
     """shifted_clearance (float32, shifts batched) passes exactly where Aperture.classify and in_body say the
     aperture term passes, for random branch-like clouds about the handle and random shifts."""
