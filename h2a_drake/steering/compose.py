@@ -620,12 +620,6 @@ def _norm3(x: np.ndarray) -> np.ndarray:
     return np.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2 + x[..., 2] ** 2)
 
 
-def _in_body(aperture, P: np.ndarray, tol: float) -> np.ndarray:
-    """:meth:`~h2a_drake.tasks.base.Aperture.in_body` on float32 arrays."""
-    return (((P[..., 0] ** 2 + P[..., 1] ** 2) <= (aperture.body_radius - tol) ** 2)
-            & (P[..., 2] >= tol) & (P[..., 2] <= aperture.body_height - tol))
-
-
 def shifted_clearance(aperture, P: np.ndarray, D: np.ndarray, params: ApertureTermParams,
                       P_body: np.ndarray | None = None) -> np.ndarray:
     """(M, K, 3) target points in the tool's body frame and (G, 3) shifts of the tool in the opening's plane
@@ -657,7 +651,7 @@ def shifted_clearance(aperture, P: np.ndarray, D: np.ndarray, params: ApertureTe
     blocked = (open_side & (r2 >= (r + tol) ** 2) & (r2 <= (r + aperture.rim) ** 2)).any(axis=-1)
     if aperture.body_radius > 0.0:
         Pb = P if P_body is None else np.asarray(P_body, f32)
-        blocked |= _in_body(aperture, Pb[:, None] - D[:, :, None], tol).any(axis=-1)
+        blocked |= aperture.in_body(Pb[:, None] - D[:, :, None], tol).any(axis=-1)
     edge = r - np.sqrt(r2)
     if edge_side is not None:
         edge = np.minimum(edge, edge_side)
@@ -694,6 +688,14 @@ class Snap:
     clearance: np.ndarray  # (M,) m of the target's points from the opening's edge, as moved (−inf: no pass)
 
 
+def _at_end(X_BA: np.ndarray, Q: np.ndarray, X_WBc, X_AcA) -> tuple[np.ndarray, np.ndarray]:
+    """The tool's body in W where each particle's segment ends, (M,4,4), and the target's (N,3) points in it,
+    (M,N,3)."""
+    X_WT = np.asarray(X_WBc, float) @ X_BA[:, -1] @ np.asarray(X_AcA, float)
+    X_TW = np.linalg.inv(X_WT)
+    return X_WT, Q[None] @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]
+
+
 def aperture_snap(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_AcA: np.ndarray, aperture,
                   params: ApertureTermParams) -> tuple[np.ndarray, Snap]:
     """Moves each particle's object–object segment rigidly to where its end threads the opening best.
@@ -713,12 +715,10 @@ def aperture_snap(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_AcA: n
     from the ring's centre of a 2.5 cm hole) meets the ring on the way and stops short of the branch."""
     X_BA = np.asarray(X_BA, float)
     M = X_BA.shape[0]
-    X_WT = np.asarray(X_WBc, float) @ X_BA[:, -1] @ np.asarray(X_AcA, float)  # the tool's body at the end
-    X_TW = np.linalg.inv(X_WT)
     Q = np.asarray(Q_W, float).reshape(-1, 3)
     if not len(Q):
         return X_BA, Snap(np.zeros(M), np.full(M, -np.inf))
-    P = Q[None] @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]  # (M,N,3)
+    X_WT, P = _at_end(X_BA, Q, X_WBc, X_AcA)
     # what any shift's tests can look at: the slab's points near the opening, and the points near the body
     R = max(params.snap_radius, 0.0)
     c, n = np.asarray(aperture.center, float), np.asarray(aperture.axis, float)
@@ -735,9 +735,9 @@ def aperture_snap(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_AcA: n
     for stage in ("coarse", "fine"):
         # (1,G,3) for all, or (M,9,3) about each particle's best (its moves beyond the radius not allowed)
         D = snap_shifts(aperture, R, 2.0 * params.snap_step)[None] if stage == "coarse" else shift_T[:, None] + fine
-        value = shifted_clearance(aperture, P_ring, D, params, P_body) - \
-            params.snap_length_cost * np.linalg.norm(D, axis=-1)  # (M,G)
-        value = np.where(np.linalg.norm(D, axis=-1) <= R + 1e-9, value, -np.inf)
+        length = np.linalg.norm(D, axis=-1)
+        value = shifted_clearance(aperture, P_ring, D, params, P_body) - params.snap_length_cost * length  # (M,G)
+        value = np.where(length <= R + 1e-9, value, -np.inf)
         j = np.argmax(value, axis=1)
         better = value[np.arange(M), j] > best
         best = np.where(better, value[np.arange(M), j], best)
@@ -775,9 +775,7 @@ def aperture_insertion(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_A
     if L < 2 or not len(Q):
         return X_BA, np.full(M, np.nan)
     X_WBc, X_AcA = np.asarray(X_WBc, float), np.asarray(X_AcA, float)
-    X_WT = X_WBc @ X_BA[:, -1] @ X_AcA  # the tool's body at the end
-    X_TW = np.linalg.inv(X_WT)
-    P = Q[None] @ np.swapaxes(X_TW[:, :3, :3], -1, -2) + X_TW[:, None, :3, 3]  # (M,N,3)
+    X_WT, P = _at_end(X_BA, Q, X_WBc, X_AcA)
     c, n = np.asarray(aperture.center, float), np.asarray(aperture.axis, float)
     # The line (sliding along the opening's axis instead, a branch 15 deg off it leaves a 2.5 cm hole within
     # 6 cm): the points through the hole, then twice those within half its radius of the line fitted to the

@@ -116,11 +116,12 @@ class Aperture:
     def in_body(self, P: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
         """(..., 3) points in the tool's body frame → (...,) bool: more than ``tolerance`` inside the tool's body
         cylinder (all False without one)."""
-        P = np.asarray(P, float)
-        if self.body_radius <= 0.0:
+        P = np.asarray(P)
+        P = P if np.issubdtype(P.dtype, np.floating) else P.astype(float)  # float32 stays float32 (the snap's)
+        r = self.body_radius - tolerance
+        if self.body_radius <= 0.0 or r <= 0.0:
             return np.zeros(P.shape[:-1], bool)
-        radial = np.linalg.norm(P[..., :2], axis=-1)
-        return (radial <= self.body_radius - tolerance) & (P[..., 2] >= tolerance) & \
+        return (P[..., 0] ** 2 + P[..., 1] ** 2 <= r * r) & (P[..., 2] >= tolerance) & \
             (P[..., 2] <= self.body_height - tolerance)
 
     def contains(self, P: np.ndarray) -> np.ndarray:
