@@ -176,9 +176,11 @@ class Hand(ABC):
         """(...,) bool: which points (..., 3) in E lie inside either finger's box (:meth:`clearance_boxes`)
         at opening ``width``, grown by ``margin``; the space between the pad faces is not inside."""
         P = np.asarray(points_E, float)
+        x, y, z = P[..., 0], P[..., 1], P[..., 2]
         inside = np.zeros(P.shape[:-1], bool)
         for lo, hi in self.clearance_boxes(width)[1:]:
-            inside |= np.all((P > lo - margin) & (P < hi + margin), axis=-1)
+            lo, hi = lo - margin, hi + margin  # per axis: np.all over a last axis of 3 cost twice as much
+            inside |= (x > lo[0]) & (x < hi[0]) & (y > lo[1]) & (y < hi[1]) & (z > lo[2]) & (z < hi[2])
         return inside
 
     def closing_region(self, width: float) -> np.ndarray:

@@ -65,11 +65,14 @@ class DistanceField:
     def __call__(self, p: np.ndarray) -> np.ndarray:
         """(…,3) points -> (…,) distances to the cloud's cells (centre to centre, minus half a cell)."""
         p = np.asarray(p, float)
-        k = np.floor((p - self.origin) / self.resolution).astype(int)
-        shape = np.array(self.dist.shape)
-        inside = np.all((k >= 0) & (k < shape), axis=-1)
-        kc = np.clip(k, 0, shape - 1)
-        d = self.dist[kc[..., 0], kc[..., 1], kc[..., 2]] - 0.5 * self.resolution
+        k = np.floor((p - self.origin) / self.resolution).astype(np.intp)
+        inside = np.ones(p.shape[:-1], bool)
+        cells = []
+        for i, n in enumerate(self.dist.shape):  # per axis: np.all over a last axis of 3 cost twice as much
+            ki = k[..., i]
+            inside &= (ki >= 0) & (ki < n)
+            cells.append(np.clip(ki, 0, n - 1))
+        d = self.dist[tuple(cells)] - 0.5 * self.resolution
         if self.points_box is None:
             return np.where(inside, d, np.maximum(d, self.far))
         # Outside: the larger of two lower bounds, the reading at p's projection onto the grid (the grid is

@@ -601,15 +601,15 @@ def _body_sphere(aperture) -> tuple[np.ndarray, float]:
     return np.array([0.0, 0.0, h]), float(np.hypot(aperture.body_radius, h)) if aperture.body_radius > 0 else 0.0
 
 
-def _kept(keep: np.ndarray, *Ps: np.ndarray) -> list[np.ndarray]:
-    """(M,N) bool and (M,N,3) point arrays → (M,K,3) float32 each: each particle's kept points, K the most any
+def _kept(keep: np.ndarray, *Ps: np.ndarray, dtype=np.float32) -> list[np.ndarray]:
+    """(M,N) bool and (M,N,3) point arrays → (M,K,3) ``dtype`` each: each particle's kept points, K the most any
     particle keeps (at least 1), the rest padded with points at :data:`_FAR` (outside every test)."""
     slot = np.cumsum(keep, axis=1) - 1  # where each kept point goes
     K = max(int(slot[:, -1].max(initial=-1)) + 1, 1) if keep.shape[1] else 1
     rows, cols = np.nonzero(keep)
     out = []
     for P in Ps:
-        packed = np.full((keep.shape[0], K, 3), _FAR, dtype=np.float32)
+        packed = np.full((keep.shape[0], K, 3), _FAR, dtype=dtype)
         packed[rows, slot[rows, cols]] = P[rows, cols]
         out.append(packed)
     return out
@@ -639,19 +639,25 @@ def shifted_clearance(aperture, P: np.ndarray, D: np.ndarray, params: ApertureTe
     rel = P - c
     slab = np.abs(rel @ n) <= aperture.half_thickness  # (M,K), shift-invariant
     rel_in = rel - (rel @ n)[..., None] * n  # in the plane
-    off = rel_in[:, None] - D[:, :, None]  # (M,G,K,3): the point from the moved opening's centre
-    r2 = (off * off).sum(axis=-1)
+    # Per coordinate, (M,1,K) points against (1 or M,G,1) shifts: the (M,G,K,3) differences cost twice as
+    # much to form and reduce (the same float32 arithmetic either way).
+    Dc = [D[:, :, None, i] for i in range(3)]
+    off = [rel_in[:, None, :, i] - Dc[i] for i in range(3)]  # the point from the moved opening's centre
+    r2 = off[0] * off[0] + off[1] * off[1] + off[2] * off[2]  # (M,G,K)
     tol, r = params.tolerance, aperture.radius
     open_side = slab[:, None]
     edge_side = None
     if aperture.side is not None:
-        edge_side = off @ np.asarray(aperture.side, f32) - f32(aperture.side_offset)
+        sd = np.asarray(aperture.side, f32)
+        edge_side = off[0] * sd[0] + off[1] * sd[1] + off[2] * sd[2] - f32(aperture.side_offset)
         open_side = open_side & (edge_side >= 0.0)
     inside = open_side & (r2 <= r * r)
     blocked = (open_side & (r2 >= (r + tol) ** 2) & (r2 <= (r + aperture.rim) ** 2)).any(axis=-1)
-    if aperture.body_radius > 0.0:
+    rb = aperture.body_radius - tol
+    if aperture.body_radius > 0.0 and rb > 0.0:  # Aperture.in_body of the moved points
         Pb = P if P_body is None else np.asarray(P_body, f32)
-        blocked |= aperture.in_body(Pb[:, None] - D[:, :, None], tol).any(axis=-1)
+        x, y, z = (Pb[:, None, :, i] - Dc[i] for i in range(3))
+        blocked |= ((x ** 2 + y ** 2 <= rb * rb) & (z >= tol) & (z <= aperture.body_height - tol)).any(axis=-1)
     edge = r - np.sqrt(r2)
     if edge_side is not None:
         edge = np.minimum(edge, edge_side)
@@ -777,6 +783,13 @@ def aperture_insertion(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_A
     X_WBc, X_AcA = np.asarray(X_WBc, float), np.asarray(X_AcA, float)
     X_WT, P = _at_end(X_BA, Q, X_WBc, X_AcA)
     c, n = np.asarray(aperture.center, float), np.asarray(aperture.axis, float)
+    # Only the points within reach of either test below: each fit takes points within the hole's radius of a
+    # line through the last fit's mean and insert_fit_length along it (three fits from the opening's centre),
+    # and the depth is decided by the points in the hole's cylinder short of insert_max + insert_gap (with a
+    # gap farther out, the slide would be longer than insert_max anyway).
+    reach = max(3.0 * np.hypot(params.insert_fit_length, aperture.radius),
+                params.insert_max + params.insert_gap + aperture.radius)
+    (P,) = _kept(_norm3(P - c) <= reach, P, dtype=float)
     # The line (sliding along the opening's axis instead, a branch 15 deg off it leaves a 2.5 cm hole within
     # 6 cm): the points through the hole, then twice those within half its radius of the line fitted to the
     # last (a post or another branch among the first tilts the first fit).
