@@ -143,23 +143,34 @@ class Steering(LeafSystem):
     def _out(self, context) -> SteeringOutput:
         return context.get_abstract_state(int(self._index)).get_value()
 
-    def _Compose(self, context, state) -> EventStatus:
+    def problem(self, context) -> CompositionProblem | None:
+        """The composition problem of the inputs in ``context`` (None until the priors are bound): what
+        :meth:`_Compose` hands to :func:`~h2a_drake.steering.compose.compose` (and ``benchmarks.bench_compose``
+        times)."""
         from h2a_drake.planning.distance_field import SceneClearance
-
-        prior_set = self._priors.Eval(context)
-        if not prior_set.ready:
-            return EventStatus.Failed(self, "no bound priors: run the PriorSampler first")
-        scene = _cloud_points(self._scene.Eval(context))
-        objects = {k: _cloud_points(v) for k, v in self._objects.Eval(context).items()}
-        q = np.asarray(self._state.Eval(context))[:self._dof]
         from h2a_drake.robots.kinds import hand_of
         from h2a_drake.steering.compose import GraspTermParams
 
+        prior_set = self._priors.Eval(context)
+        if not prior_set.ready:
+            return None
+        scene = _cloud_points(self._scene.Eval(context))
+        objects = {k: _cloud_points(v) for k, v in self._objects.Eval(context).items()}
+        q = np.asarray(self._state.Eval(context))[:self._dof]
         # The grasp term judges the robot's own hand, opened as wide as the executor opens it.
         grasp = GraspTermParams(hand=hand_of(self._params.robot), open_width=self._params.open_width)
-        problem = CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
-                                     q, self._kin, self._spheres, SceneClearance(scene, objects),
-                                     object_clouds=objects, grasp=grasp)
+        return CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
+                                  q, self._kin, self._spheres, SceneClearance(scene, objects),
+                                  object_clouds=objects, grasp=grasp)
+
+    def _Compose(self, context, state) -> EventStatus:
+        problem = self.problem(context)
+        if problem is None:
+            return EventStatus.Failed(self, "no bound priors: run the PriorSampler first")
+        prior_set = self._priors.Eval(context)
+        scene = _cloud_points(self._scene.Eval(context))
+        objects = problem.object_clouds
+        q = problem.q_start
         history = None
         if self._meshcat is not None:
             from h2a_drake.views import ParticleHistory

@@ -9,7 +9,7 @@ from pydrake.perception import PointCloud
 from h2a_drake.priors.model import PriorConfig, TrajectoryPrior
 from h2a_drake.steering.compose import ComposeParams, InteractionPhase
 from h2a_drake.steering.smc import SteeringParams
-from h2a_drake.systems.prior_sampler import PriorSampler
+from h2a_drake.systems.prior_sampler import PriorSampler, PriorSet
 from h2a_drake.systems.steering import Steering, SteeringSystemParams
 
 
@@ -106,6 +106,25 @@ def test_steering_composes_and_requests_phases(method):
         assert totals == sorted(totals) and len(set(np.round(totals, 9))) == len(totals)
     planning = dut.GetOutputPort("planning_object_clouds").Eval(ctx)
     assert planning["container"][:, 2].min() > params.tool_bottom_margin
+
+
+def test_steering_problem_is_its_inputs_composition_problem():
+    """Steering.problem: what the composition event composes (benchmarks.bench_compose times it); None until
+    the priors are bound."""
+    table, clouds, poses = _scene()
+    sampler, sctx = _bound(clouds, poses)
+    dut = Steering(SteeringSystemParams(), releases={"pour": False})
+    ctx = dut.CreateDefaultContext()
+    dut.GetInputPort("prior_set").FixValue(ctx, PriorSet([], [], {}, {}))
+    assert dut.problem(ctx) is None  # nothing bound
+    ctx = _run_steering(dut, sampler, sctx, table, clouds)
+    problem = dut.problem(ctx)
+    assert [ph.name for ph in problem.phases] == ["grasp", "pour"] and set(problem.object_clouds) == set(clouds)
+    assert np.allclose(problem.q_start, [0, -0.785, 0, -2.356, 0, 1.571, 0.785])
+    g = torch.Generator().manual_seed(0)
+    x0s = [prior.sample_noise(3, g) for prior in problem.priors]
+    s = problem.scorer(x0s)
+    assert s.shape == (3,) and np.all(np.isfinite(s)) and np.all(s <= 0.0)
 
 
 def test_candidate_order_is_best_first_then_distinct_runners_up():
