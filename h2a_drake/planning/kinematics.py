@@ -33,14 +33,6 @@ def _rot_z(q: np.ndarray) -> np.ndarray:
     return out
 
 
-def _cross_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N,n,3) × (N,n,3) -> (N,3,n): the rows' cross products, transposed (np.cross's own overhead was a
-    sixth of an IK iteration)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
-
-
 def rotation_log(R: np.ndarray) -> np.ndarray:
     """(…,3,3) rotations -> (…,3) rotation vectors (axis · angle), robust near 0 and pi."""
     cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
@@ -216,25 +208,9 @@ class BatchedKinematics:
         out = np.empty((n, m + 1, 4, 4))
         X = np.broadcast_to(self.X_WL0, (n, 4, 4))
         out[:, 0] = X
-        kinds = self._joint_kinds if self.axes is not None else (("z", True),) * m
-        c = s = None
         for i in range(m):
-            kind, identity = kinds[i]
-            if kind == "z":  # X · X_PJ · Rz(q) without forming Rz: only the first two columns turn
-                if c is None:
-                    c, s = np.cos(q), np.sin(q)
-                A = X @ self.X_PJ[i]
-                Y = out[:, i + 1]
-                ci, si = c[:, i, None], s[:, i, None]
-                Y[..., 0] = A[..., 0] * ci + A[..., 1] * si
-                Y[..., 1] = A[..., 1] * ci - A[..., 0] * si
-                Y[..., 2:] = A[..., 2:]
-                X = Y if identity else Y @ self.X_JC[i]
-                if not identity:
-                    out[:, i + 1] = X
-            else:
-                X = X @ self.X_PJ[i] @ self._motion(i, q[:, i])
-                out[:, i + 1] = X
+            X = X @ self.X_PJ[i] @ self._motion(i, q[:, i])
+            out[:, i + 1] = X
         return out
 
     def tcp_pose(self, q: np.ndarray, X_WL: np.ndarray | None = None) -> np.ndarray:
@@ -255,13 +231,13 @@ class BatchedKinematics:
         if self.axes is None:
             z = X_WL[:, 1:, :3, 2]  # joint i axis = z of link i (child frame at the joint)
             p = X_WL[:, 1:, :3, 3]
-            return X_WE, np.concatenate([np.swapaxes(z, 1, 2), _cross_t(z, pe - p)], axis=1)
+            J = np.concatenate([z, np.cross(z, pe - p)], axis=-1)  # (N,n,6)
+            return X_WE, np.swapaxes(J, 1, 2)
         X_WJ = X_WL[:, 1:] @ self._X_CJ[None]  # joint child frames (N,n,4,4)
         a = (X_WJ[..., :3, :3] @ self.axes[:, :, None])[..., 0]  # axes in W (N,n,3); matmul: 10x einsum here
         p = X_WJ[..., :3, 3]
         rev = ~self.prismatic[None, :, None]
-        J = np.concatenate([np.where(rev, a, 0.0), np.where(rev, np.swapaxes(_cross_t(a, pe - p), 1, 2), a)],
-                           axis=-1)
+        J = np.concatenate([np.where(rev, a, 0.0), np.where(rev, np.cross(a, pe - p), a)], axis=-1)
         return X_WE, np.swapaxes(J, 1, 2)
 
     def body_poses(self, q: np.ndarray, names, X_WL: np.ndarray | None = None) -> np.ndarray:
