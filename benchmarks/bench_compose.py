@@ -50,7 +50,7 @@ def composition_problem(scenario_file: Path, name: str, seed: int):
         s.ExecuteForcedEvents(s.GetMyMutableContextFromRoot(root))
     steering = systems["steering"]
     problem = steering.problem(steering.GetMyContextFromRoot(root))
-    params = steering._params.compose
+    params = steering.compose_params
     return problem, dc.replace(params.steering, seed=seed), params
 
 

@@ -143,6 +143,11 @@ class Steering(LeafSystem):
     def _out(self, context) -> SteeringOutput:
         return context.get_abstract_state(int(self._index)).get_value()
 
+    @property
+    def compose_params(self) -> ComposeParams:
+        """How the composition event composes (steering or rejection, particles, restarts)."""
+        return self._params.compose
+
     def problem(self, context) -> CompositionProblem | None:
         """The composition problem of the inputs in ``context`` (None until the priors are bound): what
         :meth:`_Compose` hands to :func:`~h2a_drake.steering.compose.compose` (and ``benchmarks.bench_compose``
@@ -177,7 +182,7 @@ class Steering(LeafSystem):
 
             history = ParticleHistory()
             problem.observer = history.record
-        result = compose(problem, self._params.compose)
+        result = compose(problem, self.compose_params)
         if history is not None:
             from h2a_drake.views import publish_clouds, publish_particles
 

@@ -120,6 +120,7 @@ def test_steering_problem_is_its_inputs_composition_problem():
     ctx = _run_steering(dut, sampler, sctx, table, clouds)
     problem = dut.problem(ctx)
     assert [ph.name for ph in problem.phases] == ["grasp", "pour"] and set(problem.object_clouds) == set(clouds)
+    assert dut.compose_params == SteeringSystemParams().compose  # what the event composes with
     assert np.allclose(problem.q_start, [0, -0.785, 0, -2.356, 0, 1.571, 0.785])
     g = torch.Generator().manual_seed(0)
     x0s = [prior.sample_noise(3, g) for prior in problem.priors]
