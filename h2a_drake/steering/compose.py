@@ -653,11 +653,9 @@ def shifted_clearance(aperture, P: np.ndarray, D: np.ndarray, params: ApertureTe
         open_side = open_side & (edge_side >= 0.0)
     inside = open_side & (r2 <= r * r)
     blocked = (open_side & (r2 >= (r + tol) ** 2) & (r2 <= (r + aperture.rim) ** 2)).any(axis=-1)
-    rb = aperture.body_radius - tol
-    if aperture.body_radius > 0.0 and rb > 0.0:  # Aperture.in_body of the moved points
+    if aperture.body_radius > 0.0:
         Pb = P if P_body is None else np.asarray(P_body, f32)
-        x, y, z = (Pb[:, None, :, i] - Dc[i] for i in range(3))
-        blocked |= ((x ** 2 + y ** 2 <= rb * rb) & (z >= tol) & (z <= aperture.body_height - tol)).any(axis=-1)
+        blocked |= aperture.in_body_xyz(*(Pb[:, None, :, i] - Dc[i] for i in range(3)), tol).any(axis=-1)
     edge = r - np.sqrt(r2)
     if edge_side is not None:
         edge = np.minimum(edge, edge_side)

@@ -152,16 +152,23 @@ class Steering(LeafSystem):
         """The composition problem of the inputs in ``context`` (None until the priors are bound): what
         :meth:`_Compose` hands to :func:`~h2a_drake.steering.compose.compose` (and ``benchmarks.bench_compose``
         times)."""
-        from h2a_drake.planning.distance_field import SceneClearance
-        from h2a_drake.robots.kinds import hand_of
-        from h2a_drake.steering.compose import GraspTermParams
+        inputs = self._inputs(context)
+        return None if inputs is None else self._problem(*inputs)
 
+    def _inputs(self, context) -> tuple | None:
+        """(bound priors, scene points, {object: points}, arm positions), or None until the priors are bound."""
         prior_set = self._priors.Eval(context)
         if not prior_set.ready:
             return None
         scene = _cloud_points(self._scene.Eval(context))
         objects = {k: _cloud_points(v) for k, v in self._objects.Eval(context).items()}
-        q = np.asarray(self._state.Eval(context))[:self._dof]
+        return prior_set, scene, objects, np.asarray(self._state.Eval(context))[:self._dof]
+
+    def _problem(self, prior_set, scene: np.ndarray, objects: dict, q: np.ndarray) -> CompositionProblem:
+        from h2a_drake.planning.distance_field import SceneClearance
+        from h2a_drake.robots.kinds import hand_of
+        from h2a_drake.steering.compose import GraspTermParams
+
         # The grasp term judges the robot's own hand, opened as wide as the executor opens it.
         grasp = GraspTermParams(hand=hand_of(self._params.robot), open_width=self._params.open_width)
         return CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
@@ -169,13 +176,11 @@ class Steering(LeafSystem):
                                   object_clouds=objects, grasp=grasp)
 
     def _Compose(self, context, state) -> EventStatus:
-        problem = self.problem(context)
-        if problem is None:
+        inputs = self._inputs(context)
+        if inputs is None:
             return EventStatus.Failed(self, "no bound priors: run the PriorSampler first")
-        prior_set = self._priors.Eval(context)
-        scene = _cloud_points(self._scene.Eval(context))
-        objects = problem.object_clouds
-        q = problem.q_start
+        prior_set, scene, objects, q = inputs
+        problem = self._problem(*inputs)
         history = None
         if self._meshcat is not None:
             from h2a_drake.views import ParticleHistory

@@ -118,11 +118,15 @@ class Aperture:
         cylinder (all False without one)."""
         P = np.asarray(P)
         P = P if np.issubdtype(P.dtype, np.floating) else P.astype(float)  # float32 stays float32 (the snap's)
+        return self.in_body_xyz(P[..., 0], P[..., 1], P[..., 2], tolerance)
+
+    def in_body_xyz(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
+        """:meth:`in_body` of points given by their coordinates (broadcast together), in their own dtype."""
         r = self.body_radius - tolerance
+        shape = np.broadcast_shapes(np.shape(x), np.shape(y), np.shape(z))
         if self.body_radius <= 0.0 or r <= 0.0:
-            return np.zeros(P.shape[:-1], bool)
-        return (P[..., 0] ** 2 + P[..., 1] ** 2 <= r * r) & (P[..., 2] >= tolerance) & \
-            (P[..., 2] <= self.body_height - tolerance)
+            return np.zeros(shape, bool)
+        return (x ** 2 + y ** 2 <= r * r) & (z >= tolerance) & (z <= self.body_height - tolerance)
 
     def contains(self, P: np.ndarray) -> np.ndarray:
         """(..., 3) points in the tool's body frame → (...,) bool: in the opening."""
