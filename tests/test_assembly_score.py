@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -13,7 +15,7 @@ from h2a_drake.planning.distance_field import DistanceField, RobotSpheres, Scene
 from h2a_drake.planning.ik import forward_kinematics, make_planning_model, solve_pose_ik
 from h2a_drake.planning.kinematics import ik_dls, rotation_log
 from h2a_drake.planning.scenes import blob_cloud, table_cloud
-from h2a_drake.planning.score import ScoreParams, score
+from h2a_drake.planning.score import ScoreParams, score, self_collision
 from h2a_drake.robots.panda import Q_HOME
 
 R_DOWN = RotationMatrix(RollPitchYaw(np.pi, 0.0, 0.0)).matrix()  # TCP approach axis pointing down
@@ -172,3 +174,76 @@ def test_the_hand_may_not_hit_an_object_object_target(setup):
     s = score(assemble(segs, X_WO, kin, Q_HOME), kin, spheres, scene, ScoreParams())
     assert np.all(s.terms["collision"][:2] == 0.0)
     assert np.all(s.terms["collision"][2:] > 0.2)
+
+
+def test_the_self_collision_term_is_drakes_check_of_the_robot_alone(setup):
+    _, kin, spheres, scene, X_WO = setup
+    alone = build_collision_world(None)
+    folded = np.array(Q_HOME, float)
+    folded[5] = 0.0  # the wrist bent straight: the fingers in panda_link5
+    assert alone.collision_free(np.asarray(Q_HOME, float)) and not alone.collision_free(folded)
+    a = assemble(_composition(M=3, H=6), X_WO, kin, Q_HOME)
+    assert self_collision(a, alone.collision_free, 4).tolist() == [0.0, 0.0, 0.0]
+    # Stride 4 over two segments of 6 checks waypoints 0, 4 and 5 of each: 6 in all.
+    a.q[0][1, 4] = folded
+    a.q[1][2, 1] = folded  # between the checked waypoints: seen at stride 1 only
+    assert np.allclose(self_collision(a, alone.collision_free, 4), [0.0, 1 / 6, 0.0])
+    assert np.allclose(self_collision(a, alone.collision_free, 1), [0.0, 1 / 12, 1 / 12])
+    with pytest.raises(ValueError, match="self_stride"):
+        self_collision(a, alone.collision_free, 0)
+    # In S, weighted by w_self; without a check there is no such term.
+    s = score(a, kin, spheres, scene, ScoreParams(w_self=2.0), self_free=alone.collision_free)
+    s0 = score(a, kin, spheres, scene, ScoreParams())
+    assert "self_collision" not in s0.terms and "self_collision" not in s0.weights
+    assert np.allclose(s.total - s0.total, 2.0 * np.array([0.0, 1 / 6, 0.0]))
+    assert s.particle_report(1)["self_collision"] == pytest.approx(1 / 6)
+
+
+def test_a_self_collision_is_reported_by_its_pair_of_bodies():
+    alone = build_collision_world(None)
+    folded = np.array(Q_HOME, float)
+    folded[5] = 0.0
+    report = alone.collision_report(folded)
+    assert "panda_leftfinger with panda_link5" in report and "the cloud" not in report
+    assert alone.collision_report(np.asarray(Q_HOME, float)) == "no collision"
+
+
+def test_finger_spheres_close_with_the_hand():
+    """Spheres built at one opening, moved to another, are those of the robot built at the other."""
+    from h2a_drake.planning.collision_world import CollisionWorldParams
+
+    wide = build_collision_world(None)  # 8 cm
+    narrow = build_collision_world(None, CollisionWorldParams(finger_width=0.03))
+    kw, kn = batch_kinematics(wide), batch_kinematics(narrow)
+    sw, sn = RobotSpheres.from_world(wide, kw), RobotSpheres.from_world(narrow, kn)
+    assert sw.width == 0.08 and sn.width == 0.03
+    moving = np.any(sw.open_L != 0.0, axis=1)
+    assert 0 < moving.sum() < len(sw.r) and np.all(sw.link[moving] == 7)  # the fingers only, on link 7
+    q = np.random.default_rng(2).uniform(kw.lower, kw.upper, (20, 7))
+    X = kw.link_poses(q)
+    assert np.allclose(sw.centres(X, np.full(20, 0.03)), sn.centres(kn.link_poses(q)), atol=1e-12)
+    assert np.array_equal(sw.centres(X, np.full(20, 0.08)), sw.centres(X))
+    with pytest.raises(ValueError, match="open"):
+        RobotSpheres(sw.link, sw.p_L, sw.r).centres(X, np.full(20, 0.03))
+
+
+def test_a_carried_tool_s_segment_scores_the_fingers_closed_on_it(setup):
+    """Something between the open fingers of a hand that holds a tool is where the closed fingers are."""
+    _, kin, spheres, scene, X_WO = setup
+    from h2a_drake.planning.distance_field import SceneClearance
+
+    a = assemble(_composition(M=3, H=6), X_WO, kin, Q_HOME)
+    X = a.X_WE[1][:, 2]  # the pour's third waypoint: a pin of points at each particle's TCP
+    pin = (X[:, None, :3, 3] + np.random.default_rng(3).normal(0.0, 0.002, (3, 50, 3))).reshape(-1, 3)
+    table = scene.field  # the table only, as in the fixture
+    with_pin = SceneClearance(np.zeros((0, 3)), {"pin": pin, "cup": np.zeros((0, 3))})
+    with_pin.field = table
+    open_ = score(a, kin, spheres, with_pin, ScoreParams())
+    held = score(a, kin, spheres, with_pin, ScoreParams(), held_widths={"cup": np.full(3, 0.01)})
+    assert np.all(held.terms["collision"] > open_.terms["collision"])
+    # The grasp segment approaches with the fingers open: the held width is not applied to it.
+    only_grasp = ScoreParams()
+    a1 = dc.replace(a, segments=a.segments[:1], X_WE=a.X_WE[:1], q=a.q[:1], residual=a.residual[:1],
+                    connections=a.connections[:1])
+    assert np.array_equal(score(a1, kin, spheres, with_pin, only_grasp).total,
+                          score(a1, kin, spheres, with_pin, only_grasp, held_widths={"cup": np.full(3, 0.01)}).total)

@@ -205,6 +205,19 @@ def test_held_finger_width_is_the_tools_width_between_the_pads():
     assert held_finger_width(box + [0, 0, 0.2], 0.08) == 0.08  # nothing between the pads: open
 
 
+def test_held_finger_widths_hold_many_grasps_at_once():
+    from h2a_drake.planning.phases import held_finger_width, held_finger_widths
+
+    rng = np.random.default_rng(1)
+    box = rng.uniform((-0.03, -0.02, -0.05), (0.03, 0.02, 0.03), (800, 3))
+    rows = np.stack([box, box + [0, 0.01, 0], box * [1, 3, 1], box + [0, 0, 0.2], box * [1, 0.5, 1]])
+    for hand, robot, open_width in (("panda", "panda", 0.08), ("wide", "tiago", 0.14)):
+        w = held_finger_widths(rows, open_width, hand)
+        assert w.shape == (5,)
+        assert w.tolist() == [held_finger_width(P, open_width, robot) for P in rows]
+    assert held_finger_widths(rows, 0.08, "panda")[3] == 0.08  # nothing between the pads: open
+
+
 def test_a_held_tool_is_planned_with_the_fingers_where_they_hold_it(monkeypatch):
     import h2a_drake.planning.phases as phases
 

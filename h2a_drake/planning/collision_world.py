@@ -338,22 +338,27 @@ class CollisionWorld:
         return float(d.min()) if len(d) else float(influence)
 
     def collision_report(self, q_arm: np.ndarray) -> str:
-        """A short text naming what a configuration collides with, e.g. ``'panda_link7 with the cloud'``."""
+        """A short text naming what a configuration collides with, e.g. ``'panda_link7 with the cloud'``, or
+        ``'arm_3_link with torso_lift_link'`` for a collision of the robot with itself."""
+        from pydrake.multibody.tree import BodyIndex
         from pydrake.planning import RobotCollisionType
 
-        types = self.checker.ClassifyBodyCollisions(self.full_q(q_arm))
+        q = self.full_q(q_arm)
+        types = self.checker.ClassifyBodyCollisions(q)
         plant = self.plant
-        parts = []
-        for i, t in enumerate(types):
-            if t == RobotCollisionType.kNoCollision:
-                continue
-            from pydrake.multibody.tree import BodyIndex
-
-            name = plant.get_body(BodyIndex(i)).name()
-            what = {RobotCollisionType.kEnvironmentCollision: "the cloud",
-                    RobotCollisionType.kSelfCollision: "itself",
-                    RobotCollisionType.kEnvironmentAndSelfCollision: "the cloud and itself"}[t]
-            parts.append(f"{name} with {what}")
+        env = (RobotCollisionType.kEnvironmentCollision, RobotCollisionType.kEnvironmentAndSelfCollision)
+        parts = [f"{plant.get_body(BodyIndex(i)).name()} with the cloud" for i, t in enumerate(types) if t in env]
+        if any(t in (RobotCollisionType.kSelfCollision, RobotCollisionType.kEnvironmentAndSelfCollision)
+               for t in types):
+            pad = self.params.self_padding  # the checker's distances are less its padding: 0 at contact
+            c = self.checker.CalcRobotClearance(q, max(pad, 0.0))
+            pairs = []
+            for a, b, t, d in zip(c.robot_indices(), c.other_indices(), c.collision_types(), c.distances()):
+                if t == RobotCollisionType.kSelfCollision and d <= 0.0:
+                    pair = sorted((plant.get_body(a).name(), plant.get_body(b).name()))
+                    if pair not in pairs:
+                        pairs.append(pair)
+            parts += [f"{a} with {b}" for a, b in pairs] or ["the robot with itself"]
         return "; ".join(parts) if parts else "no collision"
 
 

@@ -105,11 +105,15 @@ class SceneClearance:
 
 @dc.dataclass
 class RobotSpheres:
-    """Spheres covering the robot's proximity geometry, fixed on arm links (fingers held)."""
+    """Spheres covering the robot's proximity geometry, fixed on arm links (fingers held ``width`` apart; a
+    finger's spheres move with the opening by ``open_L`` per metre of it, :meth:`centres`)."""
 
     link: np.ndarray  # (S,) arm link index 0..7 each sphere rides on
-    p_L: np.ndarray  # (S,3) centre in that link's frame
+    p_L: np.ndarray  # (S,3) centre in that link's frame, the fingers ``width`` apart
     r: np.ndarray  # (S,)
+    #: (S,3) how far each centre moves in its link's frame per metre the fingers open (0 off the fingers).
+    open_L: np.ndarray | None = None
+    width: float | None = None  # m: the finger opening ``p_L`` holds
 
     @classmethod
     def from_world(cls, world, kin: BatchedKinematics, skip_links: tuple[int, ...] | None = None) -> "RobotSpheres":
@@ -128,7 +132,13 @@ class RobotSpheres:
 
         prims = robot_primitives(world)
         names = [b.name() for b in prims.bodies]
-        links, ps, rs = [], [], []
+        links, ps, rs, opens = [], [], [], []
+        # The same chain with the fingers shut: each finger body's pose in its link at width 0. The fingers
+        # slide on prismatic joints, so a centre moves linearly with the opening between the two.
+        width = float(world.params.finger_width)
+        q_shut = np.asarray(world.q_template, float).copy()
+        q_shut[world.finger_q_indices] = 0.0
+        shut = batch_kinematics(dc.replace(world, q_template=q_shut)).body_X_L if width > 0 else kin.body_X_L
 
         def add(body_j, p_B, r):
             name = names[body_j]
@@ -136,7 +146,10 @@ class RobotSpheres:
             if kin.body_link[name] in skip_links:
                 return
             links.append(kin.body_link[name])
-            ps.append(X_L[:3, :3] @ p_B + X_L[:3, 3])
+            p = X_L[:3, :3] @ p_B + X_L[:3, 3]
+            ps.append(p)
+            X_0 = shut[name]
+            opens.append((p - (X_0[:3, :3] @ p_B + X_0[:3, 3])) / width if width > 0 else np.zeros(3))
             rs.append(r)
 
         for j, a, b, r in zip(prims.cap_body, prims.cap_a_B, prims.cap_b_B, prims.cap_r):
@@ -156,7 +169,9 @@ class RobotSpheres:
         for j, X_BG, e in zip(prims.box_body, prims.box_X_B, prims.box_half):
             for p_B, r in box_spheres(X_BG, e, cls.box_cell_half):
                 add(j, p_B, r)
-        return cls(np.asarray(links), np.asarray(ps), np.asarray(rs))
+        opens = np.asarray(opens).reshape(-1, 3)
+        opens[np.abs(opens) < 1e-9] = 0.0  # bodies off the fingers: rounding only
+        return cls(np.asarray(links), np.asarray(ps), np.asarray(rs), opens, width)
 
     #: Capsules thinner than this (m) are covered by spheres this large (the Panda has none: its thinnest,
     #: the fingers, are 1.5 cm).
@@ -165,10 +180,18 @@ class RobotSpheres:
     #: circumscribed sphere per cell (a box within it on every axis: one sphere, the Panda's finger pads).
     box_cell_half = 0.06
 
-    def centres(self, X_WL: np.ndarray) -> np.ndarray:
-        """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W."""
+    def centres(self, X_WL: np.ndarray, width: np.ndarray | None = None) -> np.ndarray:
+        """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W; ``width`` (N,): the fingers that far apart
+        in each configuration (None: ``self.width``)."""
         X = X_WL[:, self.link]  # (N,S,4,4)
-        return (X[..., :3, :3] @ self.p_L[:, :, None])[..., 0] + X[..., :3, 3]  # matmul: ~10x einsum
+        c = (X[..., :3, :3] @ self.p_L[:, :, None])[..., 0] + X[..., :3, 3]  # matmul: ~10x einsum
+        if width is not None:
+            if self.open_L is None:
+                raise ValueError("these spheres do not know how the fingers open (built without open_L)")
+            f = np.flatnonzero(np.any(self.open_L != 0.0, axis=1))
+            dw = np.asarray(width, float).reshape(-1) - self.width  # (N,)
+            c[:, f] += (X[:, f, :3, :3] @ self.open_L[f][:, :, None])[..., 0] * dw[:, None, None]
+        return c
 
 
 def self_filter_model(robot: str = "panda", X_WBase=None,

@@ -164,18 +164,26 @@ def held_finger_width(points_E: np.ndarray, open_width: float, robot: str = "pan
     by :data:`PAD_WINDOW_MARGIN`), plus :data:`HELD_WIDTH_MARGIN`, at most ``open_width``. Fingers close
     symmetrically, so an off-centre tool is held at the width of its farther side. Fewer than 3 points
     between the pads (the grasp holds nothing there): ``open_width``."""
-    from h2a_drake.grasping.hands import get_hand
     from h2a_drake.robots.kinds import hand_of
 
-    g = get_hand(hand_of(robot)).geometry
     P = np.asarray(points_E, float).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
-    between = (np.abs(P[:, 0]) <= g.pad_x + PAD_WINDOW_MARGIN) & \
-        (P[:, 2] >= g.pad_z[0] - PAD_WINDOW_MARGIN) & (P[:, 2] <= g.pad_z[1] + PAD_WINDOW_MARGIN)
-    if between.sum() < 3:
-        return float(open_width)
-    w = 2.0 * float(np.quantile(np.abs(P[between, 1]), 0.95)) + HELD_WIDTH_MARGIN
-    return float(np.clip(w, 0.0, open_width))
+    return float(held_finger_widths(P[np.all(np.isfinite(P), axis=1)][None], open_width, hand_of(robot))[0])
+
+
+def held_finger_widths(P_E: np.ndarray, open_width: float, hand: str = "panda") -> np.ndarray:
+    """:func:`held_finger_width` of M grasps at once: tool points P_E (M,N,3), each row in its grasp's TCP
+    frame, held by the hand kind ``hand`` (:mod:`h2a_drake.grasping.hands`) -> (M,) openings."""
+    from h2a_drake.grasping.hands import get_hand
+
+    g = get_hand(hand).geometry
+    P = np.asarray(P_E, float)
+    between = (np.abs(P[..., 0]) <= g.pad_x + PAD_WINDOW_MARGIN) & \
+        (P[..., 2] >= g.pad_z[0] - PAD_WINDOW_MARGIN) & (P[..., 2] <= g.pad_z[1] + PAD_WINDOW_MARGIN)
+    enough = between.sum(axis=-1) >= 3
+    y = np.where(between & enough[..., None], np.abs(P[..., 1]), np.nan)
+    y[~enough] = 0.0  # no NaN-only rows (their width is the open one)
+    w = 2.0 * np.nanquantile(y, 0.95, axis=-1) + HELD_WIDTH_MARGIN
+    return np.where(enough, np.clip(w, 0.0, open_width), float(open_width))
 
 
 def _tool_in_tcp(world: CollisionWorld, q_grasp: np.ndarray, points_W: np.ndarray) -> np.ndarray:

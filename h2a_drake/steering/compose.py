@@ -97,6 +97,9 @@ class CompositionProblem:
     pour: "PourTermParams" = dc.field(default_factory=lambda: PourTermParams())
     #: Called with (assembly, S) after every scoring of the particles (e.g. to draw them as they denoise).
     observer: object = None
+    #: Drake's collision check of the robot alone, (N, n) configurations -> (N,) bool collision-free, for S's
+    #: self-collision term (None: no such term).
+    self_free: object = None
 
     def __post_init__(self):
         if len(self.phases) != len(self.priors):
@@ -133,12 +136,32 @@ class CompositionProblem:
             widths.append(None if out.width is None else np.asarray(out.width, float))
         return segments, widths, snaps
 
+    def held_widths(self, assembly: Assembly) -> dict | None:
+        """{tool: (M,) m}: how far apart the fingers close on each particle's grasp of each tool (the tool's
+        observed cloud in the grasp's TCP frame, :func:`h2a_drake.planning.phases.held_finger_widths`); None
+        without object clouds or spheres that know how the fingers open."""
+        from h2a_drake.planning.phases import held_finger_widths
+
+        if not self.object_clouds or getattr(self.spheres, "open_L", None) is None:
+            return None
+        out = {}
+        for seg, X in zip(assembly.segments, assembly.X_WE):
+            P = self.object_clouds.get(seg.tool)
+            if seg.kind != AGENT_OBJECT or P is None or not len(P):
+                continue
+            R, p = X[:, -1, :3, :3], X[:, -1, :3, 3]  # (M,3,3), (M,3): the grasp
+            P_E = np.matmul(np.asarray(P, float), R) - np.matmul(p[:, None], R)  # (M,N,3)
+            open_width = self.spheres.width if self.grasp.open_width is None else float(self.grasp.open_width)
+            out[seg.tool] = held_finger_widths(P_E, open_width, self.grasp.hand)
+        return out
+
     def evaluate(self, x0s) -> tuple[Assembly, Scores]:
         segments, _, snaps = self._segments(x0s)
         assembly = assemble(segments, self.X_W_cloud, self.kin, self.q_start, self.assembly_params)
         sp = self.score_params
         tails = settling_tails(assembly, self.X_W_cloud, self.object_clouds, sp.settle_distance, sp.settle_waypoints)
-        scores = score(assembly, self.kin, self.spheres, self.scene, sp, tails)
+        scores = score(assembly, self.kin, self.spheres, self.scene, sp, tails, self.self_free,
+                       self.held_widths(assembly))
         if self.object_clouds:
             miss = grasp_miss(assembly, self.object_clouds, self.grasp,
                               {ph.name: ph.opening_clearance for ph in self.phases if ph.opening_clearance > 0.0})

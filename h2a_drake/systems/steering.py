@@ -47,6 +47,9 @@ class SteeringSystemParams:
     #: ``open_width`` (the Panda: the planning default).
     robot: str = "panda"
     X_WBase: object = None
+    #: Score each particle's waypoints for collisions of the robot with itself (Drake's check on the robot
+    #: alone; :func:`h2a_drake.planning.score.self_collision`).
+    self_collision: bool = True
 
 
 @dc.dataclass
@@ -110,6 +113,7 @@ class Steering(LeafSystem):
 
             world = build_collision_world(None, CollisionWorldParams(finger_width=params.open_width),
                                           X_WBase=params.X_WBase, robot=params.robot)
+        self._world = world  # the robot alone: its checker scores self-collision
         self._kin = batch_kinematics(world)
         self._dof = self._kin.num_joints
         self._spheres = RobotSpheres.from_world(world, self._kin)
@@ -173,7 +177,8 @@ class Steering(LeafSystem):
         grasp = GraspTermParams(hand=hand_of(self._params.robot), open_width=self._params.open_width)
         return CompositionProblem(prior_set.phases, prior_set.priors, prior_set.X_W_body, prior_set.X_W_cloud,
                                   q, self._kin, self._spheres, SceneClearance(scene, objects),
-                                  object_clouds=objects, grasp=grasp)
+                                  object_clouds=objects, grasp=grasp,
+                                  self_free=self._world.collision_free if self._params.self_collision else None)
 
     def _Compose(self, context, state) -> EventStatus:
         inputs = self._inputs(context)

@@ -126,6 +126,25 @@ def test_steering_problem_is_its_inputs_composition_problem():
     x0s = [prior.sample_noise(3, g) for prior in problem.priors]
     s = problem.scorer(x0s)
     assert s.shape == (3,) and np.all(np.isfinite(s)) and np.all(s <= 0.0)
+    # S checks the robot against itself with Drake's checker of the robot alone (the system's world) ...
+    folded = np.array(problem.q_start, float)
+    folded[5] = 0.0  # the fingers in panda_link5
+    assert problem.self_free(np.stack([problem.q_start, folded])).tolist() == [True, False]
+    assembly, scores = problem.evaluate(x0s)
+    assert "self_collision" in scores.terms
+    # The segments that carry a tool score the fingers where they close on it, as the trajectory optimiser does.
+    from h2a_drake.planning.phases import held_finger_width
+
+    tool = problem.phases[0].tool
+    X = assembly.X_WE[0][:, -1]  # each particle's grasp
+    widths = problem.held_widths(assembly)
+    assert set(widths) == {tool} and widths[tool].shape == (3,)
+    for m in range(3):
+        P_E = (problem.object_clouds[tool] - X[m, :3, 3]) @ X[m, :3, :3]
+        assert widths[tool][m] == pytest.approx(held_finger_width(P_E, 0.08, "panda"), abs=1e-12)
+    # ... unless told not to.
+    off = Steering(SteeringSystemParams(self_collision=False), releases={"pour": False})
+    assert off._problem(*dut._inputs(ctx)).self_free is None
 
 
 def test_candidate_order_is_best_first_then_distinct_runners_up():
