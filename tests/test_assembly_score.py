@@ -132,6 +132,9 @@ def test_distance_field_distances():
     f = DistanceField.from_points(pts, 0.01, margin=0.2)
     d = f(np.array([[0.1, 0.0, 0.0], [0.0, 0.05, 0.0], [5.0, 0.0, 0.0]]))
     assert abs(d[0] - 0.095) < 0.011 and abs(d[1] - 0.045) < 0.011 and d[2] >= 0.2
+    # Outside the grid: the distance to the points' box (5 m here), for one point as for many.
+    assert float(f(np.array([5.0, 0.0, 0.0]))) == pytest.approx(5.0) and f(np.array([5.0, 0.0, 0.0])).shape == ()
+    assert f(np.zeros((2, 0, 3))).shape == (2, 0)
 
 
 def test_a_placed_object_is_a_later_segment_s_target_where_it_was_placed():

@@ -78,8 +78,13 @@ class DistanceField:
         # Outside: the larger of two lower bounds, the reading at p's projection onto the grid (the grid is
         # convex: every point in it is at least as far from p as from that projection) and the distance to
         # the points' box (at least ``far`` when the grid is that box grown by ``far``, as from_points builds).
-        gap = np.maximum(np.maximum(self.points_box[0] - p, p - self.points_box[1]), 0.0)
-        return np.where(inside, d, np.maximum(d, np.sqrt(np.einsum("...k,...k->...", gap, gap))))
+        out = np.flatnonzero(~inside)  # computed there only: most queries of an object's small grid
+        flat = np.array(d, float).reshape(-1)
+        if len(out):
+            q = p.reshape(-1, 3)[out]
+            gap = np.maximum(np.maximum(self.points_box[0] - q, q - self.points_box[1]), 0.0)
+            flat[out] = np.maximum(flat[out], np.sqrt(np.einsum("...k,...k->...", gap, gap)))
+        return flat.reshape(p.shape[:-1])
 
 
 class SceneClearance:
@@ -183,15 +188,26 @@ class RobotSpheres:
     def centres(self, X_WL: np.ndarray, width: np.ndarray | None = None) -> np.ndarray:
         """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W; ``width`` (N,): the fingers that far apart
         in each configuration (None: ``self.width``)."""
-        X = X_WL[:, self.link]  # (N,S,4,4)
-        c = (X[..., :3, :3] @ self.p_L[:, :, None])[..., 0] + X[..., :3, 3]  # matmul: ~10x einsum
+        c = np.empty((len(X_WL), len(self.r), 3))
+        for link, idx in self._by_link():  # one (N,3,3) @ (3,k) per link: no (N,S,4,4) gather of the poses
+            X = X_WL[:, link]
+            c[:, idx] = np.swapaxes(X[:, :3, :3] @ self.p_L[idx].T, 1, 2) + X[:, None, :3, 3]
         if width is not None:
             if self.open_L is None:
                 raise ValueError("these spheres do not know how the fingers open (built without open_L)")
             f = np.flatnonzero(np.any(self.open_L != 0.0, axis=1))
             dw = np.asarray(width, float).reshape(-1) - self.width  # (N,)
-            c[:, f] += (X[:, f, :3, :3] @ self.open_L[f][:, :, None])[..., 0] * dw[:, None, None]
+            X = X_WL[:, self.link[f]]  # (N,F,4,4): the few finger spheres
+            c[:, f] += (X[..., :3, :3] @ self.open_L[f][:, :, None])[..., 0] * dw[:, None, None]
         return c
+
+    def _by_link(self) -> list[tuple[int, np.ndarray]]:
+        """[(link, indices of the spheres on it)], cached."""
+        groups = self.__dict__.get("_groups")
+        if groups is None:
+            groups = [(int(k), np.flatnonzero(self.link == k)) for k in np.unique(self.link)]
+            self.__dict__["_groups"] = groups
+        return groups
 
 
 def self_filter_model(robot: str = "panda", X_WBase=None,
