@@ -350,8 +350,7 @@ class CollisionWorld:
         parts = [f"{plant.get_body(BodyIndex(i)).name()} with the cloud" for i, t in enumerate(types) if t in env]
         if any(t in (RobotCollisionType.kSelfCollision, RobotCollisionType.kEnvironmentAndSelfCollision)
                for t in types):
-            pad = self.params.self_padding  # the checker's distances are less its padding: 0 at contact
-            c = self.checker.CalcRobotClearance(q, max(pad, 0.0))
+            c = self.checker.CalcRobotClearance(q, 0.0)  # the pairs in contact
             pairs = []
             for a, b, t, d in zip(c.robot_indices(), c.other_indices(), c.collision_types(), c.distances()):
                 if t == RobotCollisionType.kSelfCollision and d <= 0.0:

@@ -22,8 +22,8 @@ Terms, each (M,) and ≥ 0, combined as ``S = Σ_k w_k · term_k`` with the weig
 - ``self_collision`` (when a robot-alone check is given): fraction of the waypoints checked (every
   ``self_stride``-th of each segment and its last) where Drake finds the robot in collision with itself (TIAGo's
   arm folded into its torso). The spheres cannot say it: they over-cover the geometry, and pairs of them on
-  bodies Drake lets touch overlap in 37 % of random collision-free TIAGo configurations (``self_free``'s
-  docstring in :func:`score`); Drake's own check on the robot alone is exact and ~0.1 ms a configuration.
+  bodies Drake lets touch overlapped in 37 % of 3,000 random TIAGo configurations Drake found collision-free
+  (session 15); Drake's own check on the robot alone is exact, at ~0.1 ms a configuration.
 
 ``log_potential = −S`` is what a particle filter weights with.
 """
