@@ -256,6 +256,17 @@ class Steering(LeafSystem):
             out.append(q[0].copy())
         return np.array(out)
 
+    def _retreat(self, q_from: np.ndarray) -> np.ndarray:
+        """The release's waypoints: the TCP ``retreat_distance`` back along the hand's approach and 3 cm up;
+        where IK folds the robot into itself on that way (TIAGo's arm into its head, HangMugTree S1 seed 104,
+        session 15), straight up by as much instead, when that is free of itself."""
+        p = self._params
+        back = self._cartesian(q_from, np.array([0.0, 0.0, -p.retreat_distance]), np.array([0.0, 0.0, 0.03]))
+        if np.all(self._world.collision_free(back)):
+            return back
+        up = self._cartesian(q_from, None, np.array([0.0, 0.0, p.retreat_distance + 0.03]))
+        return up if np.all(self._world.collision_free(up)) else back
+
     def _carry(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray | None:
         """Waypoints (K,n) from q_from to q_to moving the TCP straight (raised by an arc) and turning it
         uniformly, solved by damped least squares; None when IK misses a pose by more than 5 mm / 3 deg,
@@ -324,8 +335,7 @@ class Steering(LeafSystem):
                 if X_W_cloud and seg.tool in X_W_cloud:
                     moved[seg.tool] = tool_cloud_motion(result.assembly, index, X_W_cloud)[0, -1]
                 if self._releases.get(seg.name, True):
-                    back = self._cartesian(q_seg[-1], np.array([0.0, 0.0, -p.retreat_distance]),
-                                           np.array([0.0, 0.0, 0.03]))
+                    back = self._retreat(q_seg[-1])
                     out.append(PhaseRequest(f"release_{seg.tool}", "interaction", np.vstack([q_seg[-1:], back]),
                                             hand_width=p.open_width, exclude=(seg.tool, seg.target),
                                             moved=dict(moved)))

@@ -158,6 +158,23 @@ def test_candidate_order_is_best_first_then_distinct_runners_up():
     assert _candidate_order(scores, 0, accepted, 3) == [0, 4, 5]
 
 
+def test_release_backs_off_along_the_approach_or_straight_up_where_that_folds_the_arm():
+    dut = Steering(SteeringSystemParams())
+    kin, world = dut._kin, dut._world
+    q = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])  # the hand down over the table
+    back = dut._retreat(q)
+    X0, X1 = kin.tcp_pose(np.stack([q, back[-1]]))
+    assert np.allclose(X1[:3, 3] - X0[:3, 3], X0[:3, :3] @ [0, 0, -0.08] + [0, 0, 0.03], atol=2e-3)
+    # A wrist whose back-off along the approach turns panda_rightfinger into panda_link5: straight up instead.
+    q = np.array([-2.476, -1.7, 0.463, -2.498, 2.756, 0.388, -0.278])
+    naive = dut._cartesian(q, np.array([0.0, 0.0, -0.08]), np.array([0.0, 0.0, 0.03]))
+    assert world.collision_free(q) and not np.all(world.collision_free(naive))
+    up = dut._retreat(q)
+    assert np.all(world.collision_free(up))
+    X0, X1 = kin.tcp_pose(np.stack([q, up[-1]]))
+    assert np.allclose(X1[:3, 3] - X0[:3, 3], [0, 0, 0.11], atol=2e-3)
+
+
 def test_carry_moves_the_tcp_straight_and_upright():
     dut = Steering(SteeringSystemParams())
     kin = dut._kin
