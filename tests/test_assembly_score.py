@@ -232,21 +232,18 @@ def test_finger_spheres_close_with_the_hand():
 
 def test_a_carried_tool_s_segment_scores_the_fingers_closed_on_it(setup):
     """Something between the open fingers of a hand that holds a tool is where the closed fingers are."""
-    _, kin, spheres, scene, X_WO = setup
-    from h2a_drake.planning.distance_field import SceneClearance
-
+    _, kin, spheres, _, X_WO = setup
     a = assemble(_composition(M=3, H=6), X_WO, kin, Q_HOME)
-    X = a.X_WE[1][:, 2]  # the pour's third waypoint: a pin of points at each particle's TCP
-    pin = (X[:, None, :3, 3] + np.random.default_rng(3).normal(0.0, 0.002, (3, 50, 3))).reshape(-1, 3)
-    table = scene.field  # the table only, as in the fixture
-    with_pin = SceneClearance(np.zeros((0, 3)), {"pin": pin, "cup": np.zeros((0, 3))})
-    with_pin.field = table
-    open_ = score(a, kin, spheres, with_pin, ScoreParams())
-    held = score(a, kin, spheres, with_pin, ScoreParams(), held_widths={"cup": np.full(3, 0.01)})
-    assert np.all(held.terms["collision"] > open_.terms["collision"])
+    # A pin of points at each particle's TCP at the third waypoint of the grasp's approach and of the pour.
+    X = np.concatenate([a.X_WE[0][:, 2], a.X_WE[1][:, 2]])
+    pin = (X[:, None, :3, 3] + np.random.default_rng(3).normal(0.0, 0.002, (6, 50, 3))).reshape(-1, 3)
+    scene = SceneClearance(np.zeros((0, 3)), {"pin": pin})
+    params = ScoreParams()
+    closed = {"cup": np.full(3, 0.01)}
+    assert np.all(score(a, kin, spheres, scene, params, held_widths=closed).terms["collision"]
+                  > score(a, kin, spheres, scene, params).terms["collision"])
     # The grasp segment approaches with the fingers open: the held width is not applied to it.
-    only_grasp = ScoreParams()
-    a1 = dc.replace(a, segments=a.segments[:1], X_WE=a.X_WE[:1], q=a.q[:1], residual=a.residual[:1],
-                    connections=a.connections[:1])
-    assert np.array_equal(score(a1, kin, spheres, with_pin, only_grasp).total,
-                          score(a1, kin, spheres, with_pin, only_grasp, held_widths={"cup": np.full(3, 0.01)}).total)
+    grasp = dc.replace(a, segments=a.segments[:1], X_WE=a.X_WE[:1], q=a.q[:1], residual=a.residual[:1],
+                       connections=a.connections[:1])
+    assert np.array_equal(score(grasp, kin, spheres, scene, params).total,
+                          score(grasp, kin, spheres, scene, params, held_widths=closed).total)
