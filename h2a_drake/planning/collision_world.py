@@ -319,8 +319,7 @@ class CollisionWorld:
         q_arm = np.asarray(q_arm, float)
         if q_arm.ndim == 1:
             return bool(self.checker.CheckConfigCollisionFree(self.full_q(q_arm)))
-        qs = [self.full_q(q) for q in q_arm]
-        return np.asarray(self.checker.CheckConfigsCollisionFree(qs, parallelize=False), bool)
+        return np.asarray(self.checker.CheckConfigsCollisionFree(list(self.full_q(q_arm)), parallelize=False), bool)
 
     def env_collision(self, q_arm: np.ndarray) -> bool:
         """True when some robot body touches the environment (self-collision ignored)."""

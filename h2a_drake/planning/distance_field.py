@@ -19,6 +19,7 @@ torso) as touching every object cloud it is far from.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
@@ -79,7 +80,7 @@ class DistanceField:
         # convex: every point in it is at least as far from p as from that projection) and the distance to
         # the points' box (at least ``far`` when the grid is that box grown by ``far``, as from_points builds).
         out = np.flatnonzero(~inside)  # computed there only: most queries of an object's small grid
-        flat = np.array(d, float).reshape(-1)
+        flat = np.atleast_1d(d).reshape(-1)  # d is this call's own array: a view, written in place
         if len(out):
             q = p.reshape(-1, 3)[out]
             gap = np.maximum(np.maximum(self.points_box[0] - q, q - self.points_box[1]), 0.0)
@@ -189,7 +190,7 @@ class RobotSpheres:
         """(N,n+1,4,4) link poses -> (N,S,3) sphere centres in W; ``width`` (N,): the fingers that far apart
         in each configuration (None: ``self.width``)."""
         c = np.empty((len(X_WL), len(self.r), 3))
-        for link, idx in self._by_link():  # one (N,3,3) @ (3,k) per link: no (N,S,4,4) gather of the poses
+        for link, idx in self._by_link:  # one (N,3,3) @ (3,k) per link: no (N,S,4,4) gather of the poses
             X = X_WL[:, link]
             c[:, idx] = np.swapaxes(X[:, :3, :3] @ self.p_L[idx].T, 1, 2) + X[:, None, :3, 3]
         if width is not None:
@@ -201,13 +202,10 @@ class RobotSpheres:
             c[:, f] += (X[..., :3, :3] @ self.open_L[f][:, :, None])[..., 0] * dw[:, None, None]
         return c
 
+    @functools.cached_property
     def _by_link(self) -> list[tuple[int, np.ndarray]]:
-        """[(link, indices of the spheres on it)], cached."""
-        groups = self.__dict__.get("_groups")
-        if groups is None:
-            groups = [(int(k), np.flatnonzero(self.link == k)) for k in np.unique(self.link)]
-            self.__dict__["_groups"] = groups
-        return groups
+        """[(link, indices of the spheres on it)]."""
+        return [(int(k), np.flatnonzero(self.link == k)) for k in np.unique(self.link)]
 
 
 def self_filter_model(robot: str = "panda", X_WBase=None,
