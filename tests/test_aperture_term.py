@@ -151,7 +151,7 @@ def test_the_snap_moves_a_hang_rigidly_to_where_the_branch_has_room_in_the_hole(
 def test_the_insertion_slides_the_handle_onto_the_branch_from_its_tip_along_the_branch():
     """Γ's way in (aperture_insertion): the hang's last waypoints slide the mug along the branch through its
     handle, from beyond the branch's nearer end, whatever way the prior's path came (here straight down,
-    through the branch)."""
+    through the branch: the waypoints before the slide then lead from the first straight to its start)."""
     info = object_info("mug")
     q = handle_rest_point(info, 0.0045, (0.0, 1.0, 0.0))
     params = ApertureTermParams()
@@ -167,8 +167,10 @@ def test_the_insertion_slides_the_handle_onto_the_branch_from_its_tip_along_the_
     B_on = _pose([0.6 - q[0], 0.02, 0.3 - q[2]])
     X_BA, moved, (depth,) = hang(_rod(0.6, 0.3), B_on)
     ring = moved[0, :, :3, 3] + np.asarray(info.handle_center)  # the ring's centre (the mug is not turned)
-    assert np.allclose(moved[0, :H - L], X_BA[0, :H - L]) and np.allclose(moved[0, -1], X_BA[0, -1])
+    assert np.allclose(moved[0, 0], X_BA[0, 0]) and np.allclose(moved[0, -1], X_BA[0, -1])
     assert np.allclose(moved[0, H - L:, :3, :3], X_BA[0, -1, :3, :3])  # turned as at the end
+    lead = moved[0, :H - L + 1, :3, 3]  # from the first waypoint to the slide's start, in equal steps
+    assert np.allclose(np.diff(lead, axis=0), (lead[-1] - lead[0]) / (H - L))
     slide = ring[H - L:] - ring[-1]
     assert np.allclose(slide[:, [0, 2]], 0.0, atol=1e-3)  # along the branch only
     assert np.all(np.diff(slide[:, 1]) < 0) and np.linalg.norm(slide[0]) == pytest.approx(depth, abs=1e-9)
@@ -183,6 +185,18 @@ def test_the_insertion_slides_the_handle_onto_the_branch_from_its_tip_along_the_
     _, moved, (depth,) = hang(oblique, B_on)
     way = moved[0, H - L, :3, 3] - moved[0, -1, :3, 3]
     assert np.degrees(np.arccos(abs(way @ (R @ [0, 1, 0])) / np.linalg.norm(way))) < 3.0
+
+    # A path that comes down beyond the branch's tip, then onto the end from the side (over the branch): kept
+    # while it is beyond where the slide starts, then straight from the last such waypoint to that start.
+    beyond = [_pose([0.0, 0.15, 0.1 * (1 - s)]) for s in np.linspace(0, 1, 5)]
+    side = [_pose([0.1 * (1 - s), 0.0, 0.0]) for s in np.linspace(0, 1, H - 5)]
+    X_BA = (np.stack(beyond + side) @ B_on)[None]
+    moved, (depth,) = aperture_insertion(X_BA, _rod(0.6, 0.3), np.eye(4), X_AcA, handle_aperture("mug"), params)
+    assert np.allclose(moved[0, :5], X_BA[0, :5]) and not np.allclose(moved[0, 5:H - L], X_BA[0, 5:H - L])
+    lead = moved[0, 4:H - L + 1, :3, 3]
+    assert np.allclose(np.diff(lead, axis=0), (lead[-1] - lead[0]) / (H - L - 4))
+    out_along = moved[0, :, 1, 3] - moved[0, -1, 1, 3]  # along the branch, out of the handle (+y: the tip)
+    assert np.all(out_along[:H - L + 1] >= depth - 1e-5) and np.all(np.diff(out_along[H - L:]) < 0)
 
     # A branch running 30 cm on either side: no slide within insert_max, the path as the prior drew it.
     long_rod = _rod(0.6, 0.3, length=0.6, n=12000) + [0.0, -0.2, 0.0]

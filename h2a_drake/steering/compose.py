@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.assembly import (AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble,
@@ -576,8 +577,8 @@ class ApertureTermParams:
     #: The way in (:func:`aperture_insertion`, part of Γ after the snap): the segment's last
     #: ``insert_waypoints`` (0: as the prior drew them) slide the tool straight onto its end along the line
     #: of the target's points through the opening (fitted to those within ``insert_fit_length`` of it), from
-    #: beyond where they end (a gap of ``insert_gap``: a branch's tip) plus ``insert_margin``; none where
-    #: that is farther than ``insert_max``.
+    #: beyond where they end (a gap of ``insert_gap``: a branch's tip) plus ``insert_margin``, after waypoints
+    #: that lead there from beyond it; none where that is farther than ``insert_max``.
     insert_waypoints: int = 6
     insert_gap: float = 0.02
     insert_margin: float = 0.02
@@ -787,9 +788,10 @@ def aperture_insertion(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_A
     branch oblique through its hole); they run out along it on either side, and where they end (the first
     gap of ``insert_gap``: a branch's tip) plus the slab's half thickness and ``insert_margin`` is how far the
     slide must start; the side where that is shorter is the way in. The last ``insert_waypoints`` waypoints
-    then move the tool, turned as at the end, from there onto the end in equal steps. Particles whose slide
-    would be longer than ``insert_max`` either way keep their waypoints. Returns the moved (M,H,4,4) and each
-    slide's length (m; NaN: none).
+    then move the tool, turned as at the end, from there onto the end in equal steps, and the waypoints before
+    them lead to where the slide starts without coming nearer the end along the way in (:func:`_way_to_slide`).
+    Particles whose slide would be longer than ``insert_max`` either way keep their waypoints. Returns the
+    moved (M,H,4,4) and each slide's length (m; NaN: none).
 
     Why: the prior's hangs bring the handle onto the branch from the side as often as along it (HangMugTree
     S2 seed 103: the branch's axis 6.7 → 2.0 cm from the ring's centre over two waypoints, half way along the
@@ -845,10 +847,48 @@ def aperture_insertion(X_BA: np.ndarray, Q_W: np.ndarray, X_WBc: np.ndarray, X_A
     f = np.linspace(1.0, 0.0, L)  # the share of the slide still to go at each of the last L waypoints
     X_WTs = np.repeat(X_WT[:, None], L, axis=1)
     X_WTs[..., :3, 3] += (sign * d)[:, None, None] * f[None, :, None] * n_W[:, None]
+    X_WTs = np.concatenate([_way_to_slide(X_WBc @ X_BA[:, :H - L] @ X_AcA, X_WTs[:, 0], sign[:, None] * n_W, d),
+                            X_WTs], axis=1)
     X_BAs = np.linalg.inv(X_WBc) @ X_WTs @ np.linalg.inv(X_AcA)
     out = X_BA.copy()
-    out[ok, H - L:] = X_BAs[ok]
+    out[ok] = X_BAs[ok]
     return out, np.where(ok, d, np.nan)
+
+
+def _way_to_slide(X_WT: np.ndarray, X_WT_start: np.ndarray, out_W: np.ndarray, depth: np.ndarray,
+                  tolerance: float = 1e-3) -> np.ndarray:
+    """(M,K,4,4) the tool's body at the waypoints before a slide → the same waypoints leading to the slide's
+    start: the prior's, up to the first that comes nearer the end than the slide starts (measured along the
+    way in, ``out_W`` (M,3) pointing out of the opening, the slide's start ``depth`` (M,) out), then the pose
+    interpolated (position linearly, rotation along the geodesic) from the last before it, or from the first
+    waypoint where none is beyond, to the slide's start ``X_WT_start`` (M,4,4).
+
+    Why: the prior's hangs come onto the branch from the side, and only their last waypoints were replaced by
+    the slide (HangMugTree S1 seed 106 and S2 seed 111, session 16: waypoints 7-9 brought the mug to within
+    5-8 mm of the end from the side, into and over the branch, and waypoint 10 took it 8.6 cm back out along
+    the branch to where the slide starts). Every waypoint kept lies at least as far out as the slide's start,
+    and so does each interpolated one when it starts from one of them (a half-space is convex): the tool
+    meets the branch only on the slide."""
+    M, K = X_WT.shape[:2]
+    if K == 0:
+        return X_WT
+    end = X_WT_start[:, None, :3, 3] - depth[:, None, None] * out_W[:, None]  # where the slide ends
+    out_along = np.einsum("mki,mi->mk", X_WT[..., :3, 3] - end, out_W)
+    inside = out_along < depth[:, None] - tolerance
+    first = np.where(inside.any(axis=1), np.argmax(inside, axis=1), K)  # (M,) K: all beyond, kept
+    anchor = np.maximum(first - 1, 0)
+    k = np.arange(K)[None]
+    f = np.clip((k - anchor[:, None]) / np.maximum(K - anchor, 1)[:, None], 0.0, 1.0)  # 1 at the slide's start
+    moved = (k >= first[:, None]) & (k > anchor[:, None])  # (M,K)
+    X_a = X_WT[np.arange(M), anchor]  # (M,4,4)
+    w = Rotation.from_matrix(np.swapaxes(X_a[:, :3, :3], 1, 2) @ X_WT_start[:, :3, :3]).as_rotvec()  # (M,3)
+    R = X_a[:, None, :3, :3] @ Rotation.from_rotvec((f[..., None] * w[:, None]).reshape(-1, 3)).as_matrix(
+        ).reshape(M, K, 3, 3)
+    p = X_a[:, None, :3, 3] + f[..., None] * (X_WT_start[:, None, :3, 3] - X_a[:, None, :3, 3])
+    out = X_WT.copy()
+    out[..., :3, :3] = np.where(moved[..., None, None], R, X_WT[..., :3, :3])
+    out[..., :3, 3] = np.where(moved[..., None], p, X_WT[..., :3, 3])
+    return out
 
 
 @dc.dataclass
