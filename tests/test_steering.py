@@ -137,3 +137,46 @@ def test_no_further_attempt_starts_when_it_would_overrun_the_time_budget(method)
     at_once = _AttemptProblem(feasible_from=0, calls_per_attempt=per)
     done = compose(at_once, dc.replace(params, restart_time_budget_s=0.0))
     assert done.success and done.attempts == 1 and not done.stopped_for_time
+
+
+class _ThreadingProblem(_AttemptProblem):
+    """... whose particles thread no opening (the aperture term misses wholly for all) in the first ``hopeless``
+    scorer calls, then all thread; infeasible (S = −10) until then, the toy's S after."""
+
+    def __init__(self, hopeless: int):
+        super().__init__(feasible_from=0, calls_per_attempt=1)
+        self.hopeless, self.last_scores = hopeless, None
+
+    def scorer(self, x0s):
+        s = np.asarray(self.c.score(x0s), float)
+        threads = self.calls >= self.hopeless
+        self.calls += 1
+        self.last_scores = types.SimpleNamespace(terms={"aperture": np.full(len(s), 0.0 if threads else 1.0)})
+        return s if threads else np.full(len(s), -10.0)
+
+
+def test_steering_gives_up_an_attempt_in_which_no_particle_threads_and_composes_again():
+    from h2a_drake.steering.compose import ComposeParams, compose
+
+    m, T, c = 64, toy_priors()[0].num_steps, ParallelConstraint()
+    k = 5
+    budget = m * (T + 1)
+    params = ComposeParams(steering=SteeringParams(num_particles=m, beta=1.0, seed=3), abandon_after=k,
+                           feasible_cost=c.tolerance_deg / c.scale_deg, restarts=2,
+                           max_segment_evaluations=3 * budget * 2, restart_time_budget_s=None)
+    # The first attempt threads nothing by its k-th step: given up there, the next one composes.
+    out = compose(_ThreadingProblem(hopeless=k), params)
+    assert out.success and out.attempts == 2 and out.abandoned == 1
+    assert out.num_evaluations == m * k + budget and {h["attempt"] for h in out.history} == {1}
+    # Threading from the k-th step on: nothing is given up.
+    kept = compose(_ThreadingProblem(hopeless=k - 1), params)
+    assert kept.success and kept.attempts == 1 and kept.abandoned == 0 and kept.num_evaluations == budget
+    # Never threading: the attempts before the last are given up, the last runs to its end.
+    never = compose(_ThreadingProblem(hopeless=10 ** 6), params)
+    assert not never.success and never.attempts == 3 and never.abandoned == 2
+    assert never.num_evaluations == 2 * m * k + budget
+    # No room for a whole attempt after this one (restarts, the Γ count or the time): it runs to its end.
+    for rule in (dict(restarts=0), dict(max_segment_evaluations=(budget + m * k) * 2 - 1),
+                 dict(restart_time_budget_s=0.0), dict(abandon_after=0)):
+        alone = compose(_ThreadingProblem(hopeless=10 ** 6), dc.replace(params, **rule))
+        assert alone.abandoned == 0 and alone.num_evaluations >= budget, rule

@@ -101,6 +101,8 @@ class CompositionProblem:
     #: Drake's collision check of the robot alone, (N, n) configurations -> (N,) bool collision-free, for S's
     #: self-collision term (None: no such term).
     self_free: object = None
+    #: The :class:`~h2a_drake.planning.score.Scores` of the last :meth:`scorer` call (its terms per particle).
+    last_scores: object = dc.field(default=None, init=False, repr=False)
 
     def __post_init__(self):
         if len(self.phases) != len(self.priors):
@@ -200,8 +202,10 @@ class CompositionProblem:
         return assembly, scores
 
     def scorer(self, x0s) -> np.ndarray:
-        """Steering's S (higher is better): minus the weighted cost of the assembled trajectory."""
+        """Steering's S (higher is better): minus the weighted cost of the assembled trajectory (its terms kept
+        in ``last_scores`` until the next call)."""
         assembly, scores = self.evaluate(x0s)
+        self.last_scores = scores
         if self.observer is not None:
             self.observer(assembly, -scores.total)
         return -scores.total
@@ -910,6 +914,8 @@ class CompositionResult:
     #: not started for :attr:`ComposeParams.restart_time_budget_s`.
     attempts: int = 1
     stopped_for_time: bool = False
+    #: ... of which steering gave up this many after a few steps (:attr:`ComposeParams.abandon_after`).
+    abandoned: int = 0
 
 
 #: Seed offset between composition attempts (see :attr:`ComposeParams.restarts`).
@@ -944,6 +950,15 @@ class ComposeParams:
     #: (two fit), ~17 s for TIAGo's (one does; three took its plans to 50 s). The one rule here that depends
     #: on the machine, like the trajectory optimiser's own time budgets; the result records the attempts made.
     restart_time_budget_s: float | None = 22.0
+    #: Steering gives up an attempt when, after this many reverse steps (0: never), no particle passes the
+    #: task's aperture term (no branch threads any handle: every particle misses it wholly), and composes
+    #: again from fresh noise, where the restart rules above leave room for another whole attempt after it
+    #: (the last one allowed always runs to the end). Why: the particles collapse onto one mode within a few
+    #: steps, and one that no particle threads stays so (TIAGo's HangMugTree S2 seed 106, session 16: 3, 1, 0
+    #: of 64 particles threaded at the first three steps, none at any later one); TIAGo's whole attempt
+    #: (~15 s) left no room for a second in the time budget, so such a trial spent its one attempt on a
+    #: composition S already called infeasible. Tasks without an aperture term never give up.
+    abandon_after: int = 5
 
 
 def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionResult:
@@ -955,30 +970,61 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
     if params.restarts < 0:
         raise H2AError(f"compose: restarts must be >= 0, got {params.restarts}")
     runs, evaluations = [], 0
-    budget = params.steering.num_particles * (problem.priors[0].num_steps + 1)  # Γ evaluations per attempt
-    per_attempt = budget * len(problem.priors)
-    stopped_for_time = False
+    M, K = params.steering.num_particles, len(problem.priors)
+    calls = problem.priors[0].num_steps + 1  # Γ + S calls of a whole steering attempt
+    budget = M * calls  # Γ evaluations per attempt
+    per_attempt = budget * K
+    budget_s = params.restart_time_budget_s
+    stopped_for_time, abandoned, spent = False, 0, [0.0, 0]  # time and Γ + S calls of the attempts so far
+
+    def whole_attempt_s() -> float:  # the mean duration of an attempt, from those so far
+        return spent[0] / max(spent[1], 1) * calls
+
     for attempt in range(params.restarts + 1):
-        if attempt and (attempt + 1) * per_attempt > params.max_segment_evaluations:
+        # (an attempt given up was one with room for a whole one after it: that one is always made)
+        if runs and evaluations * K + per_attempt > params.max_segment_evaluations:
             break
         elapsed = time.perf_counter() - t0
-        if attempt and params.restart_time_budget_s is not None and \
-                elapsed * (attempt + 1) / attempt > params.restart_time_budget_s:
+        if runs and budget_s is not None and elapsed + whole_attempt_s() > budget_s:
             stopped_for_time = True
             break
         seed = params.steering.seed + RESTART_SEED_STRIDE * attempt
+        t_attempt = time.perf_counter()
         if params.method == "steering":
-            result = steer(problem.priors, problem.scorer, dc.replace(params.steering, seed=seed))
+
+            def give_up(record, attempt=attempt, t_attempt=t_attempt) -> bool:
+                done = problem.priors[0].num_steps - record.step  # reverse steps taken in this attempt
+                if params.abandon_after <= 0 or done != params.abandon_after or attempt >= params.restarts:
+                    return False
+                terms = getattr(getattr(problem, "last_scores", None), "terms", {})
+                if "aperture" not in terms or not np.all(np.asarray(terms["aperture"]) >= 1.0):
+                    return False  # some particle threads (or the task has no opening to thread)
+                if (evaluations + M * done) * K + per_attempt > params.max_segment_evaluations:
+                    return False  # no whole attempt would follow
+                now = time.perf_counter()
+                if budget_s is not None:
+                    mean = (spent[0] + now - t_attempt) / (spent[1] + done) * calls
+                    if now - t0 + mean > budget_s:
+                        return False
+                return True
+
+            result = steer(problem.priors, problem.scorer, dc.replace(params.steering, seed=seed), abandon=give_up)
             accepted = None
             history = [{"step": h.step, "ess": h.ess, "resampled": h.resampled, "attempt": attempt,
                         "score_max": float(np.max(h.scores)),
                         "score_mean": float(np.mean(h.scores[np.isfinite(h.scores)]))
                         if np.isfinite(h.scores).any() else float("-inf")} for h in result.history]
+            made = len(result.history) + (0 if result.abandoned else 1)
         else:
             result = rejection_sample(problem.priors, problem.scorer, feasible, budget,
                                       batch=params.rejection_batch, seed=seed)
-            accepted, history = result.accepted, []
+            accepted, history, made = result.accepted, [], calls
+        spent[0] += time.perf_counter() - t_attempt
+        spent[1] += made
         evaluations += result.num_evaluations
+        if getattr(result, "abandoned", False):
+            abandoned += 1
+            continue
         runs.append((result.segments, np.asarray(result.scores, float), result.best, accepted, history))
         if bool(feasible(result.scores[result.best])):
             break
@@ -1002,8 +1048,9 @@ def compose(problem: CompositionProblem, params: ComposeParams) -> CompositionRe
             wall_time_s=time.perf_counter() - t0,
             history=history,
             final_scores=final_scores,
-            attempts=len(runs),
+            attempts=len(runs) + abandoned,
             stopped_for_time=stopped_for_time,
+            abandoned=abandoned,
         )
 
     out = one(order[0])

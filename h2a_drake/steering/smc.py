@@ -84,6 +84,7 @@ class SteeringResult:
     best: int  # i*
     num_evaluations: int  # Γ evaluations (particles scored, summed over calls)
     history: list  # SteeringStep per reverse step
+    abandoned: bool = False  # stopped by ``steer``'s ``abandon`` (segments: that step's Tweedie estimates)
 
 
 def effective_sample_size(log_w: np.ndarray) -> float:
@@ -115,8 +116,13 @@ def multinomial_resample(weights: np.ndarray, rng: np.random.Generator) -> np.nd
 
 
 def steer(priors: Sequence[SegmentPrior], scorer: Scorer, params: SteeringParams,
-          on_step: Callable[[SteeringStep], None] | None = None) -> SteeringResult:
-    """Runs Alg. 3 and returns the final particles, their scores and i*."""
+          on_step: Callable[[SteeringStep], None] | None = None,
+          abandon: Callable[[SteeringStep], bool] | None = None) -> SteeringResult:
+    """Runs Alg. 3 and returns the final particles, their scores and i*.
+
+    ``abandon``, called after each step's weighting and resampling: True stops the run there, and the result
+    holds that step's Tweedie estimates and their scores, ``abandoned`` set (a caller that restarts from fresh
+    noise when a run is going nowhere; see :attr:`~h2a_drake.steering.compose.ComposeParams.abandon_after`)."""
     params.validate()
     if not priors:
         raise ValueError("steering needs at least one segment prior")
@@ -159,6 +165,8 @@ def steer(priors: Sequence[SegmentPrior], scorer: Scorer, params: SteeringParams
         history.append(record)
         if on_step is not None:
             on_step(record)
+        if abandon is not None and abandon(record):
+            return SteeringResult(list(x0_hat), scores, int(np.argmax(scores)), evaluations, history, abandoned=True)
         xs = [p.reverse_step(x, step, e, gen) for p, x, e in zip(priors, xs, eps_hat)]
     final_scores = np.asarray(scorer(xs), float)
     evaluations += m

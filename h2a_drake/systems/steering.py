@@ -210,6 +210,7 @@ class Steering(LeafSystem):
             "planning_wall_time_s": result.wall_time_s,
             "attempts": result.attempts,
             "restarts_stopped_for_time": result.stopped_for_time,
+            "attempts_abandoned": result.abandoned,
             "phases": [{"name": s.name, "kind": s.kind, "tool": s.tool, "target": s.target,
                         "X_rel": np.round(s.X_rel[0], 5).tolist()} for s in result.segments],
             "steps": result.history,
