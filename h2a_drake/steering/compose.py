@@ -944,11 +944,12 @@ class ComposeParams:
     #: core), one of PrepareTable's four phases (~20 s). Counted, not timed, so a plan stays reproducible under
     #: its seed on any machine.
     max_segment_evaluations: int = 3 * 64 * 21 * 2
-    #: ... and while the attempts so far plus one more of their mean duration stay within this many seconds
-    #: (None: no time rule). One ``h2a run`` must plan in 30 s on 2 cores (issue 7), and the trajectory
-    #: optimiser takes 3-5 s after the composition: on one core an attempt takes ~10 s for the Panda's hang
-    #: (two fit), ~17 s for TIAGo's (one does; three took its plans to 50 s). The one rule here that depends
-    #: on the machine, like the trajectory optimiser's own time budgets; the result records the attempts made.
+    #: ... and while the time so far plus one more whole attempt, at the mean time per Γ + S call of the attempts
+    #: so far, stays within this many seconds (None: no time rule). One ``h2a run`` must plan in 30 s on 2
+    #: cores (issue 7), and the trajectory optimiser takes 3-5 s after the composition: on one core an attempt
+    #: takes ~10 s for the Panda's hang (two fit), ~15 s for TIAGo's (one does; three took its plans to 50 s).
+    #: The one rule here that depends on the machine, like the trajectory optimiser's own time budgets; the
+    #: result records the attempts made.
     restart_time_budget_s: float | None = 22.0
     #: Steering gives up an attempt when, after this many reverse steps (0: never), no particle passes the
     #: task's aperture term (no branch threads any handle: every particle misses it wholly), and composes
