@@ -9,7 +9,8 @@ Pipeline (all world frame W, z up, table top horizontal):
    configuration are dropped;
 4. :func:`find_table`: the dominant horizontal plane (histogram of heights, least-squares refined); the
    points on it and below it are removed;
-5. :func:`cluster`: connected components of the occupied voxels above the table;
+5. :func:`cluster`: connected components of the occupied voxels above the table; clusters that join touching
+   objects are split on finer grids (:func:`split_merged_clusters`);
 6. :func:`match_objects`: clusters assigned to the task objects by size (height and footprint vs the
    object catalogue's bounds; Hungarian assignment), optionally by colour; each match is refined by a
    planar (x, y, yaw) ICP of the object's model points against the cluster, which gives the object pose
@@ -44,6 +45,13 @@ class PerceptionParams:
     icp_iterations: int = 25
     icp_yaw_inits: int = 8
     model_points: int = 3000
+    #: Objects 1–2 cm apart join into one cluster on the ``cluster_voxel`` grid (PrepareTable OOD seed 103: the
+    #: deep bowl and the cookie box, 0.31 m across). A cluster matched worse than ``split_cost`` and wider than
+    #: ``split_footprint_ratio`` × its object's footprint is split on these finer grids, in turn, and the split is
+    #: kept when the assignment's total cost falls (:func:`split_merged_clusters`).
+    split_voxels: tuple[float, ...] = (0.0075, 0.005)
+    split_cost: float = 0.3
+    split_footprint_ratio: float = 1.25
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -269,11 +277,10 @@ def _rot2(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def match_objects(points: np.ndarray, clusters: list[np.ndarray], models: list[ObjectModel], table_z: float,
-                  params: PerceptionParams, colours: np.ndarray | None = None) -> dict[str, ObjectEstimate]:
-    """Assigns clusters to task objects by size (and colour), then fits each object's planar pose."""
-    if not clusters or not models:
-        return {}
+def _match_costs(points: np.ndarray, clusters: list[np.ndarray], models: list[ObjectModel], table_z: float,
+                 params: PerceptionParams, colours: np.ndarray | None) -> tuple[np.ndarray, list]:
+    """(models × clusters) matching cost: height and footprint against the catalogue's (relative), plus colour;
+    and the clusters' (height, footprint)."""
     feats = [_cluster_features(points[c], table_z) for c in clusters]
     cost = np.zeros((len(models), len(clusters)))
     for i, m in enumerate(models):
@@ -281,6 +288,53 @@ def match_objects(points: np.ndarray, clusters: list[np.ndarray], models: list[O
             cost[i, j] = abs(h - m.height) / max(m.height, 0.02) + abs(f - m.footprint) / max(m.footprint, 0.02)
             if params.colour_weight > 0 and colours is not None and m.rgb is not None:
                 cost[i, j] += params.colour_weight * np.linalg.norm(colours[clusters[j]].mean(axis=0) - m.rgb[:3])
+    return cost, feats
+
+
+def split_merged_clusters(points: np.ndarray, clusters: list[np.ndarray], models: list[ObjectModel],
+                          table_z: float, params: PerceptionParams,
+                          colours: np.ndarray | None = None) -> list[np.ndarray]:
+    """Clusters in which touching objects were joined, split into their objects.
+
+    On each grid of ``params.split_voxels`` in turn, every cluster that the size match assigns worse than
+    ``split_cost`` and that is wider than ``split_footprint_ratio`` × its object's footprint is labelled again on
+    that finer grid; the pieces replace it when the assignment's total cost falls. A cluster matched well, or
+    no wider than its object (a mug tree's thin branches), is never split."""
+    if not clusters or not models:
+        return clusters
+    for voxel in params.split_voxels:
+        cost, feats = _match_costs(points, clusters, models, table_z, params, colours)
+        rows, cols = linear_sum_assignment(cost)
+        split = {int(j) for i, j in zip(rows, cols) if cost[i, j] > params.split_cost
+                 and feats[j][1] > params.split_footprint_ratio * models[i].footprint}
+        if not split:
+            return clusters
+        pieces, changed = [], False
+        for j, c in enumerate(clusters):
+            sub = cluster(points[c], voxel, params.min_cluster_points) if j in split else []
+            if len(sub) > 1:
+                pieces.extend(c[s] for s in sub)
+                changed = True
+            else:
+                pieces.append(c)
+        if not changed:
+            continue
+        cost2, _ = _match_costs(points, pieces, models, table_z, params, colours)
+        rows2, cols2 = linear_sum_assignment(cost2)
+        if cost2[rows2, cols2].sum() < cost[rows, cols].sum():
+            clusters = sorted(pieces, key=len, reverse=True)
+    return clusters
+
+
+def match_objects(points: np.ndarray, clusters: list[np.ndarray], models: list[ObjectModel], table_z: float,
+                  params: PerceptionParams, colours: np.ndarray | None = None) -> dict[str, ObjectEstimate]:
+    """Assigns clusters to task objects by size (and colour), then fits each object's planar pose.
+
+    ``clusters`` should already have been through :func:`split_merged_clusters` (``perceive`` does that): the
+    estimates' ``cluster_index`` refers to this list."""
+    if not clusters or not models:
+        return {}
+    cost, _ = _match_costs(points, clusters, models, table_z, params, colours)
     rows, cols = linear_sum_assignment(cost)
     out = {}
     for i, j in zip(rows, cols):
@@ -330,6 +384,7 @@ def perceive(clouds: list[tuple[np.ndarray, np.ndarray | None]], models: list[Ob
     P = pts[above]
     C = cols[above] if cols is not None else None
     clusters = cluster(P, params.cluster_voxel, params.min_cluster_points)
+    clusters = split_merged_clusters(P, clusters, models, table_z, params, C)
     objects = match_objects(P, clusters, models, table_z, params, C)
     used = np.zeros(len(P), bool)
     for est in objects.values():
