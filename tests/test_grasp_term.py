@@ -6,6 +6,7 @@ hit the rim (the old palm box sat 4.6–7.6 cm behind the TCP; the Franka palm's
 PrepareTable S1 seed 0 one across the cookie box's corner. The old term passed all three.
 """
 
+import dataclasses
 import types
 
 import numpy as np
@@ -190,3 +191,30 @@ def test_pour_in_bowl_asks_for_a_spheres_diameter_above_the_opening():
     assert grasp.opening_clearance == pytest.approx(2.0 * scenario.task_params.particle_radius)
     hang = load_scenario(REPO_ROOT / "diagrams" / "hang_mug_tree.scenarios.yaml", "S1")
     assert all(ph.opening_clearance == 0.0 for ph in load_priors(AppConfig(), hang)[0])
+
+
+def test_a_grasp_whose_palm_is_in_the_tool_is_backed_off_along_its_approach_until_the_palm_clears_it():
+    """Γ's palm back-off (palm_clearance_shift): PrepareTable OOD's deep bowl had the grasp prior's TCP 2.4–3.4 cm
+    under the rim, the palm in it."""
+    from h2a_drake.steering.compose import palm_clearance_shift
+
+    mug, params = _mug_cloud(), GraspTermParams()
+    hand = PandaHand()
+    deep = _top_grasp([0.0, 0.0, 0.095 - 0.028], 30.0)  # the palm's face 0.5 cm below the rim
+    centred = _top_grasp([0.0, 0.0, 0.095 - 0.009], 30.0)
+    buried = _top_grasp([0.0, 0.0, 0.095 - 0.060], 30.0)  # the palm 3.7 cm in: more than the 2 cm allowed
+    shift = palm_clearance_shift(np.stack([deep, centred, buried]), mug, params)
+    assert shift[1] == 0.0 and shift[2] == 0.0
+    assert 0.0 < shift[0] <= params.palm_backoff
+    assert shift[0] / params.palm_backoff_step == pytest.approx(round(shift[0] / params.palm_backoff_step))
+
+    def palm_hits(X, s) -> bool:
+        p = X[:3, 3] - s * X[:3, 2]
+        return bool(hand.palm_contains((mug - p) @ X[:3, :3], params.palm_margin).any())
+
+    assert palm_hits(deep, 0.0) and not palm_hits(deep, shift[0])
+    assert palm_hits(deep, shift[0] - params.palm_backoff_step)  # the least step that clears it
+    backed = deep.copy()
+    backed[:3, 3] -= shift[0] * deep[:3, 2]
+    assert _miss(mug, [deep])[0] > 0.8 and _miss(mug, [backed])[0] < 0.2
+    assert np.all(palm_clearance_shift(np.stack([deep]), mug, dataclasses.replace(params, palm_backoff=0.0)) == 0)

@@ -146,6 +146,25 @@ def test_steering_problem_is_its_inputs_composition_problem():
     off = Steering(SteeringSystemParams(self_collision=False), releases={"pour": False})
     assert off._problem(*dut._inputs(ctx)).self_free is None
 
+    # Γ backs each grasp off along its approach until the palm clears the tool (palm_clearance_shift): points put
+    # 7 mm into particle 0's palm move its whole grasp segment back, rigidly, by the shift that function gives.
+    import dataclasses as dc
+
+    from h2a_drake.steering.compose import palm_clearance_shift
+
+    X_Wc = problem.X_W_cloud[tool]
+    no_backoff = dc.replace(problem, grasp=dc.replace(problem.grasp, palm_backoff=0.0))
+    X = X_Wc @ no_backoff.segments(x0s)[0][0].X_rel[0, -1]  # particle 0's grasp in W
+    rng = np.random.default_rng(1)
+    palm = X[:3, 3] + (rng.uniform(-0.005, 0.005, (40, 3)) + [0.0, 0.0, -0.030]) @ X[:3, :3].T
+    clouds_in_palm = {**problem.object_clouds, tool: np.vstack([problem.object_clouds[tool], palm])}
+    on = dc.replace(problem, object_clouds=clouds_in_palm).segments(x0s)[0][0].X_rel
+    before = dc.replace(no_backoff, object_clouds=clouds_in_palm).segments(x0s)[0][0].X_rel
+    P_Ac = (clouds_in_palm[tool] - X_Wc[:3, 3]) @ X_Wc[:3, :3]
+    shift = palm_clearance_shift(before[:, -1], P_Ac, problem.grasp)
+    assert shift[0] >= 0.007 and np.allclose(on[..., :3, :3], before[..., :3, :3])
+    assert np.allclose(on[..., :3, 3], before[..., :3, 3] - shift[:, None, None] * before[:, -1, None, :3, 2])
+
 
 def test_candidate_order_is_best_first_then_distinct_runners_up():
     from h2a_drake.steering.compose import _candidate_order
