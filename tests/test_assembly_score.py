@@ -15,7 +15,7 @@ from h2a_drake.planning.distance_field import DistanceField, RobotSpheres, Scene
 from h2a_drake.planning.ik import forward_kinematics, make_planning_model, solve_pose_ik
 from h2a_drake.planning.kinematics import ik_dls, rotation_log
 from h2a_drake.planning.scenes import blob_cloud, table_cloud
-from h2a_drake.planning.score import ScoreParams, score, self_collision
+from h2a_drake.planning.score import ScoreParams, objects_moved_before, score, self_collision
 from h2a_drake.robots.panda import Q_HOME
 
 R_DOWN = RotationMatrix(RollPitchYaw(np.pi, 0.0, 0.0)).matrix()  # TCP approach axis pointing down
@@ -157,6 +157,41 @@ def test_a_placed_object_is_a_later_segment_s_target_where_it_was_placed():
     expected = X_W_bowl_placed[:, None] @ segs[3].X_rel @ segs[2].X_rel[:, -1][:, None]
     assert np.allclose(targets[3], expected)
     assert np.abs(targets[3][..., 0, 3] - 0.6).max() < 0.05  # over the plate, not the bowl's first place (0.3)
+
+
+def test_an_object_an_earlier_segment_placed_is_an_obstacle_where_it_was_placed_not_where_it_was_seen(setup):
+    """PrepareTable OOD seed 102: S scored the hand putting the box into the bowl against the bowl where perception
+    had seen it, not on the plate where the first stack put it, and the trajectory optimiser then found the finger
+    in the placed bowl. Here the cup is put 20 cm over the bowl, and the hand then comes down onto the bowl
+    through where the cup now is."""
+    _, kin, spheres, _, X_WO = setup
+    rng = np.random.default_rng(3)
+    table = table_cloud(rng, 20000)
+    cup = blob_cloud(rng, (0.5, -0.2, 0.05), (0.04, 0.04, 0.05), 2000)
+    bowl = blob_cloud(rng, (0.5, 0.25, 0.04), (0.07, 0.07, 0.04), 3000)
+    scene = SceneClearance(table, {"cup": cup, "bowl": bowl})
+    M, H = 4, 6
+    grasp_cup, pour = _composition(M=M, H=H, rng=rng, pour_offset=(0.0, 0.0, 0.2))
+    pour = Segment(pour.name, pour.kind, pour.tool, pour.X_rel[:, :1].repeat(H, axis=1), pour.target)  # held still
+    grasp_bowl = Segment("grasp_bowl", "agent_object", "bowl", grasp_cup.X_rel.copy())  # from 25 cm down to 10 cm
+    assembly = assemble([grasp_cup, pour, grasp_bowl], X_WO, kin, Q_HOME)
+    moved = objects_moved_before(assembly, X_WO)
+    assert [set(m) for m in moved] == [set(), set(), {"cup"}]
+    # The cup's motion takes its observed cloud to where the pour left it: over the bowl, 20 cm up.
+    T = moved[2]["cup"]
+    placed = X_WO["bowl"].GetAsMatrix4() @ pour.X_rel[:, -1]
+    assert np.allclose(T @ X_WO["cup"].GetAsMatrix4(), placed)
+    # Read through its motion, the cup's field is the field of its moved cloud (to the 2 cm grid), per particle.
+    p = placed[:, None, :3, 3] + rng.normal(0.0, 0.03, (M, 50, 3))
+    d_moved = scene(p, ("bowl",), {"cup": T})
+    for m in range(M):
+        there = SceneClearance(table, {"cup": cup @ T[m, :3, :3].T + T[m, :3, 3]})
+        assert np.abs(d_moved[m] - there(p[m])).max() <= 0.02
+    assert np.all(scene(p, ("bowl",)) > 0.1)  # where it was seen, the cup is far from all of them
+    with_moved = score(assembly, kin, spheres, scene, ScoreParams(), moved=moved)
+    without = score(assembly, kin, spheres, scene, ScoreParams())
+    assert np.all(with_moved.terms["collision"] > without.terms["collision"] + 0.05)
+    assert np.all(with_moved.terms["ik"] == without.terms["ik"])
 
 
 def test_the_hand_may_not_hit_an_object_object_target(setup):

@@ -100,11 +100,21 @@ class SceneClearance:
 
     object_margin = 0.2
 
-    def __call__(self, p: np.ndarray, exclude: tuple[str, ...] = ()) -> np.ndarray:
+    def __call__(self, p: np.ndarray, exclude: tuple[str, ...] = (), moved: dict | None = None) -> np.ndarray:
+        """Clearance at points p (N,K,3) or (K,3), leaving out the objects named in ``exclude``. ``moved``:
+        {object: (N,4,4)} rigid motions that took an object's observed cloud to where an earlier segment left it
+        (PrepareTable's bowl on the plate), one per row of p: that object is read where it now is (its field at
+        each row's points taken back by its motion; distances are rigid invariants), not where it was seen."""
         p = np.asarray(p, float)
         d = self.field(p)
         for name, field in self.objects.items():
-            if name not in exclude:
+            if name in exclude:
+                continue
+            if moved and name in moved:
+                T = np.asarray(moved[name], float)
+                R, t = T[:, :3, :3], T[:, :3, 3]
+                d = np.minimum(d, field(np.matmul(p - t[:, None], R)))  # rows R^T (p − t)
+            else:
                 d = np.minimum(d, field(p))
         return d
 

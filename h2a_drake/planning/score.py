@@ -34,7 +34,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from h2a_drake.planning.assembly import AGENT_OBJECT, SETTLE_DISTANCE, Assembly, last_waypoints
+from h2a_drake.planning.assembly import AGENT_OBJECT, SETTLE_DISTANCE, Assembly, last_waypoints, tool_cloud_motion
 from h2a_drake.planning.distance_field import RobotSpheres, SceneClearance
 from h2a_drake.planning.kinematics import BatchedKinematics
 
@@ -87,12 +87,29 @@ class Scores:
 
 
 def _clearance(kin: BatchedKinematics, spheres: RobotSpheres, scene: SceneClearance, q: np.ndarray,
-               exclude: tuple[str, ...], width: np.ndarray | None = None) -> np.ndarray:
+               exclude: tuple[str, ...], width: np.ndarray | None = None, moved: dict | None = None) -> np.ndarray:
     """(N,7) -> (N,) smallest sphere clearance (distance to the cloud minus radius); ``width`` (N,): the
-    fingers' opening in each configuration (None: the spheres' own)."""
+    fingers' opening in each configuration (None: the spheres' own); ``moved``: {object: (N,4,4)} where
+    earlier segments left objects (:meth:`SceneClearance.__call__`)."""
     c = spheres.centres(kin.link_poses(q), width)
-    d = scene(c, exclude) - spheres.r[None]
+    d = scene(c, exclude, moved) - spheres.r[None]
     return d.min(axis=1)
+
+
+def _per_waypoint(moved: dict | None, H: int) -> dict | None:
+    """{object: (M,4,4)} -> {object: (M·H,4,4)}, one motion per configuration of an (M,H) block."""
+    return {k: np.repeat(np.asarray(v, float), H, axis=0) for k, v in moved.items()} if moved else None
+
+
+def objects_moved_before(assembly: Assembly, X_W_cloud: dict) -> list[dict]:
+    """Per segment, {object: (M,4,4)}: the objects that earlier object–object segments placed, each as the motion
+    of its observed cloud to where that segment's last waypoint left it (for :func:`score`'s ``moved``)."""
+    out, placed = [], {}
+    for index, seg in enumerate(assembly.segments):
+        out.append(dict(placed))
+        if seg.kind != AGENT_OBJECT:
+            placed[seg.tool] = tool_cloud_motion(assembly, index, X_W_cloud)[:, -1]
+    return out
 
 
 def self_collision(assembly: Assembly, self_free, stride: int) -> np.ndarray:
@@ -113,14 +130,17 @@ def self_collision(assembly: Assembly, self_free, stride: int) -> np.ndarray:
 
 def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, scene: SceneClearance,
           params: ScoreParams | None = None, tails: dict | None = None, self_free=None,
-          held_widths: dict | None = None) -> Scores:
+          held_widths: dict | None = None, moved: list | None = None) -> Scores:
     """S for every particle of an assembly (see the module docstring). ``tails``: {segment index: (M,H) bool}
     settling tails (:func:`h2a_drake.planning.assembly.settling_tails`); a segment without one settles over its
     last ``settle_waypoints``. ``self_free``: Drake's collision check of the robot alone ((N, n) -> (N,) bool),
     for the self-collision term (None: no such term). ``held_widths``: {tool: (M,) m} the fingers' opening
     on each particle's grasp of the tool (:func:`h2a_drake.planning.phases.held_finger_widths`): the
     segments that carry it (and the connections into them) place the finger spheres there rather than at
-    the spheres' open width, as the trajectory optimiser's world does."""
+    the spheres' open width, as the trajectory optimiser's world does. ``moved``: per segment, {object: (M,4,4)}
+    the motions that took the objects earlier segments placed from where perception saw them (PrepareTable's
+    bowl, on the plate when the hand reaches for the box and puts it in): that segment, and the connection into
+    it, are checked against those objects where each particle left them (:func:`objects_moved_before`)."""
     params = params or ScoreParams()
     M = assembly.num_particles
     # IK residual.
@@ -138,15 +158,16 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
         w = held_widths.get(seg.tool) if held_widths and seg.kind != AGENT_OBJECT else None
         width_conn.append(w)
         exclude = (seg.tool,) if seg.kind == AGENT_OBJECT else (seg.tool, seg.target)
+        here = moved[index] if moved else None
         d = _clearance(kin, spheres, scene, q.reshape(-1, kin.num_joints), exclude,
-                       None if w is None else np.repeat(w, H)).reshape(M, H)
+                       None if w is None else np.repeat(w, H), _per_waypoint(here, H)).reshape(M, H)
         c = np.maximum(0.0, params.safe_distance - d) / params.safe_distance
         if seg.kind != AGENT_OBJECT:  # an object–object target too, before the tool settles on it
             before = ~(tails[index] if tails and index in tails else last_waypoints(M, H, params.settle_waypoints))
             k = int(before.sum(axis=1).max())  # the tail is a suffix: the waypoints before it, a prefix
             if k:
                 d_t = _clearance(kin, spheres, scene, q[:, :k].reshape(-1, kin.num_joints), (seg.tool,),
-                                 None if w is None else np.repeat(w, k)).reshape(M, k)
+                                 None if w is None else np.repeat(w, k), _per_waypoint(here, k)).reshape(M, k)
                 c[:, :k] = np.where(before[:, :k], np.maximum(c[:, :k], np.maximum(
                     0.0, params.target_safe_distance - d_t) / params.target_safe_distance), c[:, :k])
         coll.append(c)
@@ -161,10 +182,11 @@ def score(assembly: Assembly, kin: BatchedKinematics, spheres: RobotSpheres, sce
     # Straight connections.
     s = np.linspace(0.0, 1.0, params.connection_samples)
     conn_hits = []
-    for (qa, qb), exclude, w in zip(assembly.connections, excl_conn, width_conn):
-        Q = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]  # (M,K,7)
+    for index, ((qa, qb), exclude, w) in enumerate(zip(assembly.connections, excl_conn, width_conn)):
+        Q = qa[:, None] + s[None, :, None] * (qb - qa)[:, None]  # (M,K,7): the connection into segment index
         d = _clearance(kin, spheres, scene, Q.reshape(-1, kin.num_joints), tuple(e for e in exclude if e),
-                       None if w is None else np.repeat(w, len(s))).reshape(M, -1)
+                       None if w is None else np.repeat(w, len(s)),
+                       _per_waypoint(moved[index] if moved else None, len(s))).reshape(M, -1)
         conn_hits.append((d < 0.0).mean(axis=1))
     connection = np.mean(conn_hits, axis=0) if conn_hits else np.zeros(M)
     terms = {"ik": ik, "collision": collision, "joint_limit": joint_limit, "connection": connection}

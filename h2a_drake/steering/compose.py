@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from h2a_drake.errors import H2AError
 from h2a_drake.planning.assembly import (AGENT_OBJECT, OBJECT_OBJECT, Assembly, AssemblyParams, Segment, assemble,
                                         last_waypoints, settling_tails, tool_cloud_motion)
-from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, score
+from h2a_drake.planning.score import SETTLE_WAYPOINTS, ScoreParams, Scores, objects_moved_before, score
 from h2a_drake.steering.smc import SteeringParams, rejection_sample, steer
 
 
@@ -169,8 +169,9 @@ class CompositionProblem:
         assembly = assemble(segments, self.X_W_cloud, self.kin, self.q_start, self.assembly_params)
         sp = self.score_params
         tails = settling_tails(assembly, self.X_W_cloud, self.object_clouds, sp.settle_distance, sp.settle_waypoints)
+        moved = objects_moved_before(assembly, self.X_W_cloud) if self.object_clouds else None
         scores = score(assembly, self.kin, self.spheres, self.scene, sp, tails, self.self_free,
-                       self.held_widths(assembly))
+                       self.held_widths(assembly), moved)
         if self.object_clouds:
             miss = grasp_miss(assembly, self.object_clouds, self.grasp,
                               {ph.name: ph.opening_clearance for ph in self.phases if ph.opening_clearance > 0.0})
