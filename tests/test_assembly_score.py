@@ -159,6 +159,14 @@ def test_a_placed_object_is_a_later_segment_s_target_where_it_was_placed():
     assert np.abs(targets[3][..., 0, 3] - 0.6).max() < 0.05  # over the plate, not the bowl's first place (0.3)
 
 
+def _cup_and_bowl(rng, bowl_z: float):
+    """(table, cup, bowl, their SceneClearance): a cup blob on the table, a bowl blob centred ``bowl_z`` up."""
+    table = table_cloud(rng, 20000)
+    cup = blob_cloud(rng, (0.5, -0.2, 0.05), (0.04, 0.04, 0.05), 2000)
+    bowl = blob_cloud(rng, (0.5, 0.25, bowl_z), (0.07, 0.07, 0.04), 3000)
+    return table, cup, bowl, SceneClearance(table, {"cup": cup, "bowl": bowl})
+
+
 def test_an_object_an_earlier_segment_placed_is_an_obstacle_where_it_was_placed_not_where_it_was_seen(setup):
     """PrepareTable OOD seed 102: S scored the hand putting the box into the bowl against the bowl where perception
     had seen it, not on the plate where the first stack put it, and the trajectory optimiser then found the finger
@@ -166,10 +174,7 @@ def test_an_object_an_earlier_segment_placed_is_an_obstacle_where_it_was_placed_
     through where the cup now is."""
     _, kin, spheres, _, X_WO = setup
     rng = np.random.default_rng(3)
-    table = table_cloud(rng, 20000)
-    cup = blob_cloud(rng, (0.5, -0.2, 0.05), (0.04, 0.04, 0.05), 2000)
-    bowl = blob_cloud(rng, (0.5, 0.25, 0.04), (0.07, 0.07, 0.04), 3000)
-    scene = SceneClearance(table, {"cup": cup, "bowl": bowl})
+    table, cup, _, scene = _cup_and_bowl(rng, bowl_z=0.04)
     M, H = 4, 6
     grasp_cup, pour = _composition(M=M, H=H, rng=rng, pour_offset=(0.0, 0.0, 0.2))
     pour = Segment(pour.name, pour.kind, pour.tool, pour.X_rel[:, :1].repeat(H, axis=1), pour.target)  # held still
@@ -199,11 +204,7 @@ def test_the_hand_may_not_hit_an_object_object_target(setup):
     # HangMugTree's hand swept 2.6 cm into the tree while the mug went onto a branch. Here the bowl stands on a
     # shelf 0.3 m up, clear of the table, and the pour's hand path runs down through it.
     _, kin, spheres, _, X_WO = setup
-    rng = np.random.default_rng(1)
-    table = table_cloud(rng, 20000)
-    cup = blob_cloud(rng, (0.5, -0.2, 0.05), (0.04, 0.04, 0.05), 2000)
-    bowl = blob_cloud(rng, (0.5, 0.25, 0.35), (0.07, 0.07, 0.04), 3000)
-    scene = SceneClearance(table, {"cup": cup, "bowl": bowl})
+    _, _, _, scene = _cup_and_bowl(np.random.default_rng(1), bowl_z=0.35)
     X_WO = {**X_WO, "bowl": RigidTransform([0.5, 0.25, 0.31])}
     above = _composition(M=2, pour_offset=(0.0, 0.0, 0.1))  # the TCP 0.51–0.66 m up: over the bowl
     through = _composition(M=2, pour_offset=(0.0, 0.0, -0.1))  # the TCP 0.31–0.46 m up: through it
