@@ -205,7 +205,7 @@ def test_a_grasp_whose_palm_is_in_the_tool_is_backed_off_along_its_approach_unti
     buried = _top_grasp([0.0, 0.0, 0.095 - 0.060], 30.0)  # the palm 3.7 cm in: more than the 2 cm allowed
     shift = palm_clearance_shift(np.stack([deep, centred, buried]), mug, params)
     assert shift[1] == 0.0 and shift[2] == 0.0
-    assert 0.0 < shift[0] <= params.palm_backoff
+    assert 0.0 < shift[0] <= PandaHand.palm_backoff == 0.02
     assert shift[0] / params.palm_backoff_step == pytest.approx(round(shift[0] / params.palm_backoff_step))
 
     def palm_hits(X, s) -> bool:
@@ -218,3 +218,11 @@ def test_a_grasp_whose_palm_is_in_the_tool_is_backed_off_along_its_approach_unti
     backed[:3, 3] -= shift[0] * deep[:3, 2]
     assert _miss(mug, [deep])[0] > 0.8 and _miss(mug, [backed])[0] < 0.2
     assert np.all(palm_clearance_shift(np.stack([deep]), mug, dataclasses.replace(params, palm_backoff=0.0)) == 0)
+    # The wide gripper (its palm 7.5 cm behind the TCP) is never backed off unless asked.
+    wide = GraspTermParams(hand="wide")
+    wide_deep = deep.copy()
+    half, radius, zc = PandaHand.geometry.palm_capsule
+    deeper = -WideGripper.geometry.palm_hi[2] - -(zc + radius)  # how much farther behind the TCP the wide palm is
+    wide_deep[:3, 3] += deeper * deep[:3, 2]  # the wide palm's face as far in the rim as the Panda's was
+    assert WideGripper.palm_backoff == 0.0 and palm_clearance_shift(wide_deep[None], mug, wide)[0] == 0.0
+    assert palm_clearance_shift(wide_deep[None], mug, dataclasses.replace(wide, palm_backoff=0.02))[0] > 0.0

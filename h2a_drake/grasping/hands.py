@@ -120,6 +120,9 @@ class Hand(ABC):
     pad_mu: float
     #: hydroelastic modulus of the pads when made compliant, Pa.
     pad_modulus: float = 5.0e6
+    #: how far Γ may back a grasp off along its approach to clear the palm of the tool (m; see
+    #: :func:`h2a_drake.steering.compose.palm_clearance_shift`). 0: never.
+    palm_backoff: float = 0.0
     #: squeeze force per finger that :mod:`~h2a_drake.grasping.verify` commands, N.
     grip_force: float
     finger_kp: float
@@ -340,6 +343,9 @@ class PandaHand(Hand):
 
     name = "panda"
     max_width = 0.08
+    # The palm's face is 2.3 cm behind the TCP: a grasp prior that misjudges a tool's height puts it in the rim
+    # (PrepareTable OOD's 8 cm bowl: 63 of 64 samples). Backing off up to 2 cm took PrepareTable OOD from 3/6 to 5/6.
+    palm_backoff = 0.02
     finger_stroke = 0.04
     pad_mu = 1.0
     grip_force = 35.0
@@ -391,6 +397,8 @@ class WideGripper(Hand):
 
     name = "wide"
     max_width = 0.14
+    # No back-off: the palm sits 7.5 cm behind the TCP, and TIAGo's hang, where Γ moved 3-7 of 64 grasps, gave
+    # 11/18 with a 2 cm back-off against 14/18 without (seeds 106-111, session 17).
     finger_stroke = 0.07
     pad_mu = 1.0
     grip_force = 40.0

@@ -127,7 +127,7 @@ class CompositionProblem:
             if ph.kind == AGENT_OBJECT:
                 poses = X_AcA[None, None] @ poses
                 P = self.object_clouds.get(ph.tool) if self.object_clouds else None
-                if self.grasp.palm_backoff > 0 and P is not None and len(P):
+                if _palm_backoff(self.grasp) > 0 and P is not None and len(P):
                     P_Ac = _to_frame(np.linalg.inv(self.X_W_cloud[ph.tool]), P)
                     shift = palm_clearance_shift(poses[:, -1], P_Ac, self.grasp)
                     poses = poses.copy()
@@ -262,11 +262,12 @@ class GraspTermParams:
     apex_bad: float = 1.15
     slope_ok: float = 0.35  # tan of the surface's angle to the pad at the contact (μ = 0.5: 0.5)
     slope_bad: float = 0.7
-    #: Γ backs each grasp off along its approach, up to this far (m; 0: never), until the palm clears the tool's
-    #: points by ``palm_margin`` (:func:`palm_clearance_shift`): the grasp prior knows the heights of the bowls it
-    #: was trained on, and on the deep bowl (8 cm, PrepareTable OOD) put the TCP 2.4–3.4 cm under the rim, the
-    #: palm in it, in 63 of 64 samples.
-    palm_backoff: float = 0.02
+    #: Γ backs each grasp off along its approach, up to this far (m; 0: never; None: the hand's
+    #: :attr:`~h2a_drake.grasping.hands.Hand.palm_backoff`, 2 cm for the Panda hand, 0 for the wide gripper), until
+    #: the palm clears the tool's points by ``palm_margin`` (:func:`palm_clearance_shift`): the grasp prior knows
+    #: the heights of the bowls it was trained on, and on the deep bowl (8 cm, PrepareTable OOD) put the TCP
+    #: 2.4–3.4 cm under the rim, the palm in it, in 63 of 64 samples.
+    palm_backoff: float | None = None
     palm_backoff_step: float = 0.0025
     palm_margin: float = 0.003
     palm_points: int = 600  # the tool's points the palm is tested against (every k-th)
@@ -276,17 +277,21 @@ def _to_frame(X: np.ndarray, P: np.ndarray) -> np.ndarray:
     return np.asarray(P, float) @ X[:3, :3].T + X[:3, 3]
 
 
+def _palm_backoff(params: GraspTermParams) -> float:
+    return _grasp_hand(params.hand).palm_backoff if params.palm_backoff is None else float(params.palm_backoff)
+
+
 def palm_clearance_shift(X_grasp: np.ndarray, P: np.ndarray, params: GraspTermParams) -> np.ndarray:
     """(M,) m: how far to back each grasp (M,4,4) off along its approach axis (−z_E) so that the palm clears the
     tool's points P (N,3, the grasps' frame) by ``params.palm_margin``: the least multiple of
-    ``palm_backoff_step`` up to ``palm_backoff`` that does; 0 where the palm is clear already or no such shift
+    ``palm_backoff_step`` up to the back-off allowed (``palm_backoff``, or the hand's) that does; 0 where the palm is clear already or no such shift
     clears it (S then judges the grasp as it is)."""
     hand = _grasp_hand(params.hand)
     P = np.asarray(P, float)
     P = P[::max(1, int(np.ceil(len(P) / max(params.palm_points, 1))))]
     R, p = X_grasp[:, :3, :3], X_grasp[:, :3, 3]
     P_E = np.matmul(P[None], R) - np.matmul(p[:, None], R)  # (M,N,3)
-    steps = np.arange(0.0, params.palm_backoff + 1e-9, params.palm_backoff_step)
+    steps = np.arange(0.0, _palm_backoff(params) + 1e-9, params.palm_backoff_step)
     # Backing the hand off by s along −z_E puts every point s further along +z_E.
     moved = P_E[:, None] + steps[None, :, None, None] * np.array([0.0, 0.0, 1.0])  # (M,S,N,3)
     clear = ~hand.palm_contains(moved, params.palm_margin).any(axis=-1)  # (M,S)
