@@ -128,8 +128,8 @@ class CompositionProblem:
                 poses = X_AcA[None, None] @ poses
                 P = self.object_clouds.get(ph.tool) if self.object_clouds else None
                 if _palm_backoff(self.grasp) > 0 and P is not None and len(P):
-                    P_Ac = _to_frame(np.linalg.inv(self.X_W_cloud[ph.tool]), P)
-                    shift = palm_clearance_shift(poses[:, -1], P_Ac, self.grasp)
+                    # The shift is a length along each grasp's approach: the same in W, where the cloud is.
+                    shift = palm_clearance_shift(self.X_W_cloud[ph.tool] @ poses[:, -1], P, self.grasp)
                     poses = poses.copy()
                     poses[..., :3, 3] -= shift[:, None, None] * poses[:, -1, None, :3, 2]
             elif ph.aperture is not None and self.object_clouds and ph.target not in moved:
@@ -271,10 +271,6 @@ class GraspTermParams:
     palm_backoff_step: float = 0.0025
     palm_margin: float = 0.003
     palm_points: int = 600  # the tool's points the palm is tested against (every k-th)
-
-
-def _to_frame(X: np.ndarray, P: np.ndarray) -> np.ndarray:
-    return np.asarray(P, float) @ X[:3, :3].T + X[:3, 3]
 
 
 def _palm_backoff(params: GraspTermParams) -> float:
